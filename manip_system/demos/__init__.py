@@ -1,0 +1,1 @@
+"""manip_system.demos."""

@@ -1,0 +1,1 @@
+"""IK, collision checking, trajectories (toppra) and online smoothing (ruckig) (pydrake; never torch)."""
