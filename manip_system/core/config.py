@@ -94,7 +94,7 @@ def _from_dict(cls: type[T], data: dict, where: str) -> T:
         raise ConfigError(f"{where}: {e}") from e
 
 
-def load_dataclass(cls: type[T], source: str | Path | dict | None = None, **overrides: Any) -> T:
+def load_dataclass(cls: type[T], source: str | Path | dict | None = None, /, **overrides: Any) -> T:
     """Build the frozen dataclass ``cls`` from defaults, then a YAML file or mapping, then overrides.
 
     Args:
