@@ -1,0 +1,197 @@
+"""``manip-system bench planner``: time to filter 10 candidates and plan a full pick-and-place.
+
+Each scene is a table with the station's layout, the iiwa + WSG, a known fixture box (a shelf post),
+a box-shaped object to pick and seeded clutter that is seen only as a point cloud. The 10 pick
+candidates mix top-down grasps of the object (random yaw) with unreachable poses and poses inside the
+clutter, shuffled into a ranked list; likewise 10 place candidates. The stage time is the wall time of
+``Planner.filter_candidates`` (rejections, the chosen plan and its toppra timing).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Box, SceneGraph
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction, MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex, SpatialInertia
+from pydrake.systems.framework import Diagram, DiagramBuilder
+
+from manip_system.planning.collision import CollisionModel
+from manip_system.planning.config import PlannerConfig
+from manip_system.planning.planner import Planner
+from manip_system.sim import models
+
+#: iiwa start configuration of every scene (the station's default q0), rad.
+Q_START = np.array([0.0, 0.35, 0.0, -1.65, 0.0, 1.15, 0.0])
+
+
+@dataclass
+class PlanningWorld:
+    """A small world for planning tests and benchmarks: table, robot, optional fixture boxes.
+
+    Attributes:
+        diagram, plant, scene_graph: the built Drake objects.
+        robot: the iiwa and WSG model instances.
+        fixtures: model instance of the fixture boxes.
+    """
+
+    diagram: Diagram
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    robot: models.RobotModels
+    fixtures: ModelInstanceIndex
+
+    def collision_model(self, config: PlannerConfig | None = None) -> CollisionModel:
+        return CollisionModel(self.diagram, self.plant, self.scene_graph, iiwa=self.robot.iiwa,
+                              wsg=self.robot.wsg, config=config)
+
+
+def build_planning_world(
+    boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = (),
+    *,
+    table_center_xy: tuple[float, float] = (0.45, 0.0),
+    table_size: tuple[float, float, float] = (1.3, 1.4, 0.1),
+) -> PlanningWorld:
+    """Table (top at z = 0, as in the station), iiwa + WSG from ``sim.models`` and fixture boxes.
+
+    Args:
+        boxes: (centre [3] m, size [3] m) of each fixture box, welded to the world.
+        table_center_xy: table centre [m].
+        table_size: table box size [m].
+    """
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.001)
+    robot = models.add_iiwa_and_wsg(plant)
+    world = plant.world_body()
+    X_WT = RigidTransform([table_center_xy[0], table_center_xy[1], -0.5 * table_size[2]])
+    plant.RegisterCollisionGeometry(world, X_WT, Box(*table_size), "table", CoulombFriction(1.0, 1.0))
+    fixtures = plant.AddModelInstance("fixtures")
+    for i, (c, s) in enumerate(boxes):
+        body = plant.AddRigidBody(f"fixture_{i}", fixtures, SpatialInertia.SolidBoxWithMass(1.0, *s))
+        plant.WeldFrames(plant.world_frame(), body.body_frame(), RigidTransform(np.asarray(c, dtype=float)))
+        plant.RegisterCollisionGeometry(body, RigidTransform(), Box(*s), f"fixture_{i}", CoulombFriction(1.0, 1.0))
+    plant.Finalize()
+    plant.SetDefaultPositions(robot.iiwa, Q_START)
+    return PlanningWorld(builder.Build(), plant, scene_graph, robot, fixtures)
+
+
+def box_surface_points(center, size, spacing: float = 0.01, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Points ``[N, 3]`` on the five visible faces (all but the bottom) of an axis-aligned box [m]."""
+    c, h = np.asarray(center, dtype=float), 0.5 * np.asarray(size, dtype=float)
+    pts = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            if axis == 2 and sign < 0:
+                continue
+            u, v = [a for a in range(3) if a != axis]
+            gu = np.arange(-h[u], h[u] + 1e-9, spacing)
+            gv = np.arange(-h[v], h[v] + 1e-9, spacing)
+            U, V = np.meshgrid(gu, gv, indexing="ij")
+            p = np.zeros((U.size, 3))
+            p[:, u], p[:, v], p[:, axis] = U.ravel(), V.ravel(), sign * h[axis]
+            pts.append(p + c)
+    out = np.vstack(pts)
+    if rng is not None:
+        out = out + rng.normal(0.0, 0.001, out.shape)
+    return out
+
+
+def top_down_grasp(p_W: np.ndarray, yaw: float) -> np.ndarray:
+    """X_WG with z_G pointing down (-z_W), origin ``p_W`` [3] m, closing axis x_G at ``yaw`` rad."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    X = np.eye(4)
+    X[:3, 0] = (c, s, 0.0)
+    X[:3, 2] = (0.0, 0.0, -1.0)
+    X[:3, 1] = np.cross(X[:3, 2], X[:3, 0])
+    X[:3, 3] = p_W
+    return X
+
+
+def make_scene(seed: int) -> dict:
+    """One seeded benchmark scene: object, clutter cloud, ranked pick and place candidates."""
+    rng = np.random.default_rng(seed)
+    obj_c = np.array([rng.uniform(0.45, 0.6), rng.uniform(-0.25, -0.05), 0.04])
+    obj_size = np.array([0.05, 0.05, 0.08])
+    clutter_c = obj_c + np.array([rng.uniform(-0.05, 0.05), rng.uniform(0.16, 0.2), 0.05])
+    clutter_size = np.array([0.08, 0.08, 0.10])
+    place_c = np.array([rng.uniform(0.4, 0.6), rng.uniform(0.2, 0.35), 0.04])
+    cloud = np.vstack([box_surface_points(obj_c, obj_size, rng=rng),
+                       box_surface_points(clutter_c, clutter_size, rng=rng),
+                       box_surface_points((obj_c[0], obj_c[1], 0.0), (0.4, 0.8, 0.0), 0.02, rng)])
+
+    def candidates(good_p: np.ndarray, blocked_p: np.ndarray) -> np.ndarray:
+        good = [top_down_grasp(good_p, rng.uniform(-np.pi / 2, np.pi / 2)) for _ in range(4)]
+        far = [top_down_grasp(np.array([rng.uniform(1.3, 1.6), rng.uniform(-0.5, 0.5), 0.2]), 0.0)
+               for _ in range(3)]
+        blocked = [top_down_grasp(blocked_p + rng.normal(0, 0.01, 3), rng.uniform(-1, 1)) for _ in range(3)]
+        bad = far + blocked
+        rng.shuffle(bad)
+        order = bad[:6] + good[:1] + bad[6:] + good[1:]  # first feasible candidate at rank 6
+        return np.stack(order)
+
+    pick = candidates(obj_c + np.array([0, 0, 0.02]), clutter_c)
+    place = candidates(place_c + np.array([0, 0, 0.03]), clutter_c)
+    return {"cloud": cloud, "pick": pick, "place": place, "object_center": obj_c}
+
+
+def run(num_scenes: int = 5, seed: int = 0) -> dict:
+    """Run the planner benchmark; returns the JSON-ready report.
+
+    Args:
+        num_scenes: number of seeded scenes.
+        seed: first scene seed.
+
+    Returns:
+        ``plan_seconds_per_stage`` (median over all stages), ``success_rate`` (scenes where both the pick
+        and the place found a plan), per-stage timings, rejection counts and the machine.
+    """
+    t_build = time.perf_counter()
+    world = build_planning_world([((0.75, 0.45, 0.25), (0.06, 0.06, 0.5))])
+    config = PlannerConfig()
+    planner = Planner(world.collision_model(config))
+    build_seconds = time.perf_counter() - t_build
+    stage_seconds, successes, rejections, durations, ik_first = [], 0, {}, [], []
+    for k in range(num_scenes):
+        scene = make_scene(seed + k)
+        pick = planner.filter_candidates(scene["pick"], Q_START, stage="pick", cloud_xyz_W=scene["cloud"])
+        stage_seconds.append(pick.seconds)
+        ok = pick.success
+        for r in pick.rejections:
+            rejections[r.reason.value] = rejections.get(r.reason.value, 0) + 1
+        if ok:
+            durations.append(pick.plan.duration)
+            place = planner.filter_candidates(
+                scene["place"], pick.plan.q_end, stage="place", cloud_xyz_W=scene["cloud"],
+                held_object_xyz_G=pick.plan.held_object_xyz_G)
+            stage_seconds.append(place.seconds)
+            ok = place.success
+            for r in place.rejections:
+                rejections[r.reason.value] = rejections.get(r.reason.value, 0) + 1
+            if ok:
+                durations.append(place.plan.duration)
+        successes += int(ok)
+        t = time.perf_counter()
+        planner.ik.solve(scene["pick"][6], Q_START)
+        ik_first.append(time.perf_counter() - t)
+    return {
+        "benchmark": "planner",
+        "plan_seconds_per_stage": float(np.median(stage_seconds)),
+        "plan_seconds_per_stage_max": float(np.max(stage_seconds)),
+        "success_rate": successes / num_scenes,
+        "num_scenes": num_scenes,
+        "candidates_per_stage": 10,
+        "stage_seconds": [round(s, 4) for s in stage_seconds],
+        "rejections": rejections,
+        "ik_seconds_median": float(np.median(ik_first)),
+        "plan_duration_seconds_median": float(np.median(durations)) if durations else None,
+        "world_build_seconds": build_seconds,
+        "target_seconds_per_stage": 0.5,
+        "config": {"speed_fraction": config.speed_fraction, "check_resolution": config.check_resolution,
+                   "num_seeds": config.num_seeds, "seed": seed},
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+    }

@@ -1,0 +1,81 @@
+"""Planner configuration: one frozen dataclass, loadable from YAML with ``core.config.load_dataclass``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of the IK, collision checks, key poses and timing of pick-and-place plans.
+
+    Attributes:
+        pregrasp_offset: distance [m] the pre-grasp backs off from the grasp along -z_G.
+        lift_height: the lift pose is the grasp raised by this much along world +z [m].
+        preplace_offset: distance [m] of the pre-place pose from the place pose (see place_approach).
+        place_approach: "world_z": pre-place is the place pose raised along world +z;
+            "gripper_z": it is backed off along -z_G like the pre-grasp.
+        retreat_offset: after release, the gripper backs off this much along -z_G [m].
+        position_tolerance: IK half-width of the position box per axis [m].
+        orientation_tolerance: IK bound on the rotation angle to the target [rad].
+        min_distance: IK and path clearance to fixtures and between robot links [m].
+        cloud_margin: clearance [m] required between robot spheres and scene-cloud points.
+        cloud_voxel: voxel size [m] the scene cloud is downsampled to for checking.
+        num_seeds: IK attempts per key pose (the current configuration first, then fixed seeds).
+        check_resolution: largest end-effector motion [m] between collision-checked configurations.
+        speed_fraction: fraction of the velocity limits used by the time parameterisation
+            (acceleration limits are scaled by its square).
+        grasp_width_open: WSG finger separation [m] commanded when open.
+        grasp_width_closed: WSG separation [m] commanded when closing on an object.
+        grip_force: WSG force limit [N] while closing.
+        gripper_dwell: time [s] the arm holds still while the gripper opens or closes.
+        held_object_radius: radius [m] of the spheres that model a held object from its points.
+        seed: seed of the random IK seeds.
+    """
+
+    pregrasp_offset: float = 0.10
+    lift_height: float = 0.10
+    preplace_offset: float = 0.10
+    place_approach: Literal["world_z", "gripper_z"] = "world_z"
+    retreat_offset: float = 0.10
+    position_tolerance: float = 2e-4
+    orientation_tolerance: float = 0.002
+    min_distance: float = 0.005
+    cloud_margin: float = 0.005
+    cloud_voxel: float = 0.01
+    num_seeds: int = 4
+    check_resolution: float = 0.01
+    speed_fraction: float = 0.5
+    grasp_width_open: float = 0.107
+    grasp_width_closed: float = 0.0
+    grip_force: float = 40.0
+    gripper_dwell: float = 0.5
+    held_object_radius: float = 0.01
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        positive = (
+            "position_tolerance", "orientation_tolerance", "cloud_voxel", "check_resolution",
+            "grasp_width_open", "grip_force", "held_object_radius",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PlannerConfig.{name} must be > 0, got {getattr(self, name)}")
+        non_negative = (
+            "pregrasp_offset", "lift_height", "preplace_offset", "retreat_offset", "min_distance",
+            "cloud_margin", "grasp_width_closed", "gripper_dwell",
+        )
+        for name in non_negative:
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"PlannerConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.speed_fraction <= 1.0:
+            raise ValueError(f"PlannerConfig.speed_fraction must be in (0, 1], got {self.speed_fraction}")
+        if self.num_seeds < 1:
+            raise ValueError(f"PlannerConfig.num_seeds must be >= 1, got {self.num_seeds}")
+        if self.place_approach not in ("world_z", "gripper_z"):
+            raise ValueError(f"PlannerConfig.place_approach must be 'world_z' or 'gripper_z', got {self.place_approach!r}")
+        if self.grasp_width_closed >= self.grasp_width_open:
+            raise ValueError("PlannerConfig.grasp_width_closed must be smaller than grasp_width_open")
+        if self.check_resolution > 0.05:
+            raise ValueError(f"PlannerConfig.check_resolution must be <= 0.05 m, got {self.check_resolution}")

@@ -1,0 +1,401 @@
+"""Pick and place planning from target gripper poses, and the candidate filter.
+
+Pick: transit (current -> pre-grasp), approach (pre-grasp -> grasp), close, lift. Place: transport
+(current -> pre-place), place (pre-place -> place), open, retreat. Each key pose is an IK solve
+(:mod:`ik`), each motion a straight joint-space segment checked at ``config.check_resolution`` of
+gripper motion (:mod:`paths`); a blocked transit is retried through raised via poses. Motions are
+timed with toppra (:mod:`timing`) after all checks pass.
+
+Scene-cloud handling: points on fixtures (already modelled) and on the robot are dropped. For a pick,
+points between the open fingers at the grasp (the *grasp corridor*) are the object: they are not
+obstacles for the approach, and the object's cluster grown from them is attached to the gripper for
+the lift. Near a contact (grasp or place pose) the held object is not checked, since it touches its
+support there.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from manip_system.planning.collision import CollisionModel, ObstacleCloud, points_in_box
+from manip_system.planning.ik import IkResult, IkSolver, RejectReason
+from manip_system.planning.limits import JointLimits, iiwa14_limits
+from manip_system.planning.paths import PathCheck, check_path
+from manip_system.planning.plans import (
+    FilterResult,
+    GripperAction,
+    KeyPose,
+    Plan,
+    PlanSegment,
+    Rejection,
+)
+from manip_system.planning.poses import (
+    pick_key_poses,
+    place_key_poses,
+    translate_in_W,
+    validate_pose,
+    validate_poses,
+)
+from manip_system.planning.timing import TimingError, time_parameterize
+
+#: Radius [m] around a contact pose inside which the held object is not checked.
+CONTACT_ZONE = 0.03
+#: Via-pose heights [m] above the higher end tried when a transit is blocked.
+DETOUR_HEIGHTS = (0.15, 0.30)
+
+
+def _as_q(q: np.ndarray, name: str = "q_current") -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (7,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"{name} must be a finite [7] vector of joint angles, got {q!r}")
+    return q
+
+
+class Planner:
+    """Plans picks and places for the iiwa + WSG of a :class:`CollisionModel`.
+
+    Args:
+        model: collision model of the plant (fixtures, robot spheres, held object).
+        limits: joint limits for timing (default: iiwa 14 facts).
+    """
+
+    def __init__(self, model: CollisionModel, limits: JointLimits | None = None):
+        self.model = model
+        self.config = model.config
+        self.limits = limits or iiwa14_limits()
+        self.ik = IkSolver(model)
+        c, r, names = model.gripper_spheres_G(self.config.grasp_width_open)
+        fingers = np.array([n != "body" for n in names])
+        palm = ~fingers
+        # Grasp corridor in G: between the finger spheres (x), from the palm spheres to past the tips (z).
+        half_x = float(np.min(np.abs(c[fingers, 0]) - r[fingers]))
+        z_lo = float(np.max(c[palm, 2] + r[palm]))
+        z_hi = float(np.max(c[fingers, 2] + r[fingers])) + 0.02
+        self.corridor_half = np.array([max(half_x, 1e-3), 0.06, 0.5 * (z_hi - z_lo)])
+        self.X_G_corridor = np.eye(4)
+        self.X_G_corridor[2, 3] = 0.5 * (z_hi + z_lo)
+
+    # -- scene cloud ------------------------------------------------------------------------
+    def obstacle_cloud(self, xyz_W: np.ndarray | None, q_current: np.ndarray) -> ObstacleCloud | None:
+        """The scene cloud as obstacles: voxel-downsampled, minus fixture and robot (or held) points.
+
+        Args:
+            xyz_W: ``[N, 3]`` scene points in W [m], or None for no cloud.
+            q_current: ``[7]`` arm configuration when the cloud was taken [rad].
+        """
+        if xyz_W is None:
+            return None
+        cloud = ObstacleCloud(xyz_W, self.config.cloud_voxel)
+        if len(cloud) == 0:
+            return cloud
+        drop = self.model.fixture_points_mask(cloud.xyz, self.config.cloud_voxel)
+        drop |= self.model.robot_points_mask(cloud.xyz, q_current, pad=self.config.cloud_voxel)
+        return _subset(cloud, ~drop)
+
+    def grasp_corridor_mask(self, xyz_W: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: points between the open fingers at gripper pose ``X_WG``."""
+        return points_in_box(xyz_W, X_WG @ self.X_G_corridor, self.corridor_half)
+
+    def object_cluster(self, cloud: ObstacleCloud, X_WG: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: the cloud points connected (within 1.5 voxels) to those in the grasp corridor."""
+        mask = self.grasp_corridor_mask(cloud.xyz, X_WG)
+        if not mask.any() or cloud.tree is None:
+            return mask
+        frontier = np.flatnonzero(mask)
+        while len(frontier):
+            nbrs = cloud.tree.query_ball_point(cloud.xyz[frontier], 1.5 * cloud.voxel)
+            new = np.unique(np.concatenate([np.asarray(n, dtype=int) for n in nbrs]))
+            new = new[~mask[new]]
+            mask[new] = True
+            frontier = new
+        return mask
+
+    # -- building blocks -------------------------------------------------------------------
+    def _ik(self, name: str, X_WG: np.ndarray, q_nominal: np.ndarray, cloud, **kw) -> IkResult | Rejection:
+        res = self.ik.solve(X_WG, q_nominal, cloud=cloud, **kw)
+        if res.success:
+            return res
+        return Rejection(res.reason, name, res.detail, res.collision)
+
+    def _segment_check(self, name: str, waypoints: np.ndarray, cloud, **kw) -> PathCheck | Rejection:
+        chk = check_path(self.model, waypoints, cloud=cloud, resolution=self.config.check_resolution, **kw)
+        if chk.free:
+            return chk
+        return Rejection(RejectReason.PATH_BLOCKED, name, chk.collision.describe(), chk.collision)
+
+    def _transit(self, name: str, q_a: np.ndarray, q_b: np.ndarray, cloud, **kw) -> list | Rejection:
+        """Free joint waypoint lists from q_a to q_b: straight if possible, else via raised poses."""
+        first = self._segment_check(name, np.stack([q_a, q_b]), cloud, **kw)
+        if isinstance(first, PathCheck):
+            return [(np.stack([q_a, q_b]), first)]
+        X_a, X_b = self.model.X_WG(q_a), self.model.X_WG(q_b)
+        z_top = max(X_a[2, 3], X_b[2, 3])
+        for h in DETOUR_HEIGHTS:
+            via = []
+            for X, q_nom in ((X_a, q_a), (X_b, q_b)):
+                r = self.ik.solve(translate_in_W(X, (0.0, 0.0, z_top + h - X[2, 3])), q_nom, cloud=cloud,
+                                  check_held=kw.get("check_held", True))
+                if not r.success:
+                    break
+                via.append(r.q)
+            if len(via) < 2:
+                continue
+            legs, ok = [], True
+            for qa, qb in ((q_a, via[0]), (via[0], via[1]), (via[1], q_b)):
+                chk = self._segment_check(name, np.stack([qa, qb]), cloud, **kw)
+                if isinstance(chk, Rejection):
+                    ok = False
+                    break
+                legs.append((np.stack([qa, qb]), chk))
+            if ok:
+                return legs
+        return first
+
+    def _assemble(self, stage: str, keys: list[KeyPose], legs: list, actions: list, held: np.ndarray,
+                  info: dict) -> Plan | Rejection:
+        """Time every leg; ``legs`` holds (name, waypoints, check, dwell_after) tuples."""
+        t, segments = 0.0, []
+        gripper = [GripperAction(0.0, actions[0][1], actions[0][2])]
+        t_timing = time.perf_counter()
+        for name, wp, chk, dwell in legs:
+            try:
+                path = time_parameterize(wp, self.limits, self.config.speed_fraction)
+            except TimingError as e:
+                return Rejection(RejectReason.TIMING_FAILED, name, str(e))
+            segments.append(PlanSegment(name, t, path, chk))
+            t += path.duration
+            for after, width, force in actions[1:]:
+                if after == name:
+                    gripper.append(GripperAction(t, width, force))
+            t += dwell
+        info["timing_seconds"] = time.perf_counter() - t_timing
+        return Plan(stage, tuple(keys), tuple(segments), tuple(gripper), t, held, info)
+
+    # -- pick ------------------------------------------------------------------------------
+    def plan_pick(
+        self,
+        X_WG: np.ndarray,
+        q_current: np.ndarray,
+        *,
+        cloud_xyz_W: np.ndarray | None = None,
+        object_xyz_W: np.ndarray | None = None,
+        cloud: ObstacleCloud | None = None,
+    ) -> Plan | Rejection:
+        """Plan transit, approach, grasp (close) and lift for the grasp pose ``X_WG``.
+
+        Args:
+            X_WG: ``[4, 4]`` grasp pose of G in W.
+            q_current: ``[7]`` current arm configuration [rad] (the arm is assumed at rest).
+            cloud_xyz_W: ``[N, 3]`` observed scene points in W [m] (None: fixtures only).
+            object_xyz_W: ``[M, 3]`` the object's points, if segmented; default: the cluster grown from
+                the points in the grasp corridor.
+            cloud: a prepared :meth:`obstacle_cloud` (overrides ``cloud_xyz_W``; reuse it across candidates).
+
+        Returns:
+            A :class:`Plan` (``held_object_xyz_G`` set to the object's points in G) or a typed
+            :class:`Rejection`.
+
+        Raises:
+            ValueError: NaN/non-rigid pose, bad ``q_current``, or an object already attached.
+        """
+        t0 = time.perf_counter()
+        X_WG = validate_pose(X_WG)
+        q0 = _as_q(q_current)
+        if self.model.holding:
+            raise ValueError("plan_pick: an object is attached to the gripper; detach it first")
+        cfg = self.config
+        if cloud is None:
+            cloud = self.obstacle_cloud(cloud_xyz_W, q0)
+        X = pick_key_poses(X_WG, cfg)
+        # Approach and grasp ignore the points between the fingers (the object itself).
+        if cloud is not None and len(cloud):
+            corridor = self.grasp_corridor_mask(cloud.xyz, X["grasp"])
+            approach_cloud = _subset(cloud, ~corridor)
+            if object_xyz_W is None:
+                obj_mask = self.object_cluster(cloud, X["grasp"])
+                obj_W = cloud.xyz[obj_mask]
+            else:
+                obj_W = np.asarray(object_xyz_W, dtype=np.float64)
+                obj_mask = np.zeros(len(cloud), bool)
+                if len(obj_W):
+                    d, _ = cKDTree(obj_W).query(cloud.xyz, distance_upper_bound=cloud.voxel)
+                    obj_mask = np.isfinite(d)
+            lift_cloud = _subset(cloud, ~(obj_mask | corridor))
+        else:
+            approach_cloud = lift_cloud = cloud
+            obj_W = np.zeros((0, 3)) if object_xyz_W is None else np.asarray(object_xyz_W, dtype=np.float64)
+        open_w = cfg.grasp_width_open
+        # Quick reject: the gripper alone at the grasp, against the cloud.
+        hit = self._gripper_hits_cloud(X["grasp"], approach_cloud, open_w)
+        if hit is not None:
+            return Rejection(RejectReason.COLLISION, "grasp", f"gripper at the grasp pose hits the scene cloud "
+                             f"({hit})")
+        keys = []
+        grasp = self._ik("grasp", X["grasp"], q0, approach_cloud, width=open_w)
+        if isinstance(grasp, Rejection):
+            return grasp
+        pre = self._ik("pregrasp", X["pregrasp"], grasp.q, approach_cloud, width=open_w)
+        if isinstance(pre, Rejection):
+            return pre
+        X_GW = np.linalg.inv(X["grasp"])
+        obj_G = obj_W @ X_GW[:3, :3].T + X_GW[:3, 3] if len(obj_W) else np.zeros((0, 3))
+        if len(obj_G):
+            self.model.attach_object(obj_G)
+        try:
+            lift = self._ik("lift", X["lift"], grasp.q, lift_cloud, width=open_w, check_held=False)
+            if isinstance(lift, Rejection):
+                return lift
+            keys = [KeyPose("pregrasp", X["pregrasp"], pre.q), KeyPose("grasp", X["grasp"], grasp.q),
+                    KeyPose("lift", X["lift"], lift.q)]
+            transit = self._transit("transit", q0, pre.q, cloud if cloud is None else approach_cloud,
+                                    width=open_w, check_held=False)
+            if isinstance(transit, Rejection):
+                return transit
+            approach = self._segment_check("approach", np.stack([pre.q, grasp.q]), approach_cloud, width=open_w,
+                                           check_held=False)
+            if isinstance(approach, Rejection):
+                return approach
+            lift_chk = self._segment_check("lift", np.stack([grasp.q, lift.q]), lift_cloud, width=open_w,
+                                           held_free_near=X["grasp"][:3, 3], held_free_radius=CONTACT_ZONE)
+            if isinstance(lift_chk, Rejection):
+                return lift_chk
+        finally:
+            self.model.detach_object()
+        legs = [("transit", wp, chk, 0.0) for wp, chk in transit]
+        legs += [("approach", np.stack([pre.q, grasp.q]), approach, cfg.gripper_dwell),
+                 ("lift", np.stack([grasp.q, lift.q]), lift_chk, 0.0)]
+        actions = [(None, open_w, cfg.grip_force), ("approach", cfg.grasp_width_closed, cfg.grip_force)]
+        info = {"planning_seconds": time.perf_counter() - t0, "num_transit_legs": len(transit)}
+        return self._assemble("pick", keys, legs, actions, obj_G, info)
+
+    # -- place -----------------------------------------------------------------------------
+    def plan_place(
+        self,
+        X_WG: np.ndarray,
+        q_current: np.ndarray,
+        *,
+        held_object_xyz_G: np.ndarray | None = None,
+        cloud_xyz_W: np.ndarray | None = None,
+        cloud: ObstacleCloud | None = None,
+    ) -> Plan | Rejection:
+        """Plan transport, place, release (open) and retreat for the place pose ``X_WG`` of G.
+
+        Args:
+            X_WG: ``[4, 4]`` gripper pose at which the object is released.
+            q_current: ``[7]`` current arm configuration [rad], holding the object.
+            held_object_xyz_G: ``[N, 3]`` held object points in G (e.g. ``pick_plan.held_object_xyz_G``);
+                None: no object model is checked.
+            cloud_xyz_W: ``[N, 3]`` observed scene points in W (points on the robot and held object are
+                dropped using ``q_current``).
+            cloud: a prepared obstacle cloud (overrides ``cloud_xyz_W``).
+
+        Returns:
+            A :class:`Plan` or a typed :class:`Rejection`.
+        """
+        t0 = time.perf_counter()
+        X_WG = validate_pose(X_WG)
+        q0 = _as_q(q_current)
+        cfg = self.config
+        if held_object_xyz_G is not None and len(held_object_xyz_G):
+            self.model.attach_object(held_object_xyz_G)
+        try:
+            if cloud is None:
+                cloud = self.obstacle_cloud(cloud_xyz_W, q0)
+            X = place_key_poses(X_WG, cfg)
+            w = cfg.grasp_width_open
+            place = self._ik("place", X["place"], q0, cloud, width=w, check_held=False)
+            if isinstance(place, Rejection):
+                return place
+            pre = self._ik("preplace", X["preplace"], place.q, cloud, width=w)
+            if isinstance(pre, Rejection):
+                return pre
+            transport = self._transit("transport", q0, pre.q, cloud, width=w)
+            if isinstance(transport, Rejection):
+                return transport
+            down = self._segment_check("place", np.stack([pre.q, place.q]), cloud, width=w,
+                                       held_free_near=X["place"][:3, 3], held_free_radius=CONTACT_ZONE)
+            if isinstance(down, Rejection):
+                return down
+        finally:
+            self.model.detach_object()
+        retreat = self._ik("retreat", X["retreat"], place.q, cloud, width=w)
+        if isinstance(retreat, Rejection):
+            return retreat
+        back = self._segment_check("retreat", np.stack([place.q, retreat.q]), cloud, width=w)
+        if isinstance(back, Rejection):
+            return back
+        keys = [KeyPose("preplace", X["preplace"], pre.q), KeyPose("place", X["place"], place.q),
+                KeyPose("retreat", X["retreat"], retreat.q)]
+        legs = [("transport", wp, chk, 0.0) for wp, chk in transport]
+        legs += [("place", np.stack([pre.q, place.q]), down, cfg.gripper_dwell),
+                 ("retreat", np.stack([place.q, retreat.q]), back, 0.0)]
+        actions = [(None, cfg.grasp_width_closed, cfg.grip_force), ("place", cfg.grasp_width_open, cfg.grip_force)]
+        info = {"planning_seconds": time.perf_counter() - t0, "num_transit_legs": len(transport)}
+        return self._assemble("place", keys, legs, actions, np.zeros((0, 3)), info)
+
+    # -- candidates ------------------------------------------------------------------------
+    def filter_candidates(
+        self,
+        candidates: np.ndarray,
+        q_current: np.ndarray,
+        *,
+        stage: str = "pick",
+        cloud_xyz_W: np.ndarray | None = None,
+        held_object_xyz_G: np.ndarray | None = None,
+    ) -> FilterResult:
+        """Return the first candidate (in rank order) with a complete collision-free plan.
+
+        Args:
+            candidates: ``[K, 4, 4]`` ranked X_WG (best first), or a ``PoseProposals``.
+            q_current: ``[7]`` current arm configuration [rad].
+            stage: "pick" or "place".
+            cloud_xyz_W: ``[N, 3]`` scene cloud in W.
+            held_object_xyz_G: for "place", the held object's points in G.
+
+        Returns:
+            A :class:`FilterResult` with a typed :class:`Rejection` for every rejected candidate.
+
+        Raises:
+            ValueError: an empty candidate list, a NaN/non-rigid candidate, a bad stage or q_current.
+        """
+        t0 = time.perf_counter()
+        X_all = validate_poses(getattr(candidates, "X_WG", candidates), "candidates")
+        q0 = _as_q(q_current)
+        if stage not in ("pick", "place"):
+            raise ValueError(f"stage must be 'pick' or 'place', got {stage!r}")
+        if stage == "place" and held_object_xyz_G is not None and len(held_object_xyz_G):
+            self.model.attach_object(held_object_xyz_G)
+        cloud = self.obstacle_cloud(cloud_xyz_W, q0)
+        self.model.detach_object()
+        rejections = []
+        for i, X in enumerate(X_all):
+            if stage == "pick":
+                out = self.plan_pick(X, q0, cloud=cloud)
+            else:
+                out = self.plan_place(X, q0, cloud=cloud, held_object_xyz_G=held_object_xyz_G)
+            if isinstance(out, Plan):
+                return FilterResult(out, i, tuple(rejections), time.perf_counter() - t0)
+            rejections.append(Rejection(out.reason, out.where, out.detail, out.collision, i))
+        return FilterResult(None, -1, tuple(rejections), time.perf_counter() - t0)
+
+    def _gripper_hits_cloud(self, X_WG: np.ndarray, cloud: ObstacleCloud | None, width: float) -> str | None:
+        if cloud is None or cloud.tree is None:
+            return None
+        if getattr(self, "_gripper_G", None) is None or self._gripper_G[0] != width:
+            self._gripper_G = (width, *self.model.gripper_spheres_G(width))
+        _, c_G, r, names = self._gripper_G
+        c_W = c_G @ X_WG[:3, :3].T + X_WG[:3, 3]
+        d, _ = cloud.tree.query(c_W, distance_upper_bound=r.max() + self.config.cloud_margin)
+        gap = d - r - self.config.cloud_margin
+        i = int(np.argmin(gap))
+        return f"{names[i]} vs scene_cloud, {1000 * (d[i] - r[i]):.1f} mm" if gap[i] < 0 else None
+
+
+def _subset(cloud: ObstacleCloud, keep: np.ndarray) -> ObstacleCloud:
+    out = ObstacleCloud.__new__(ObstacleCloud)
+    out.voxel, out.xyz = cloud.voxel, cloud.xyz[keep]
+    out.tree = cKDTree(out.xyz) if len(out.xyz) else None
+    return out
