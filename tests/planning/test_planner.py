@@ -1,0 +1,148 @@
+"""Pick and place plans, the candidate filter, collision-freeness of every plan, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from manip_system.core.types import PoseProposals
+from manip_system.planning.benchmark import box_surface_points, make_scene
+from manip_system.planning.collision import ObstacleCloud
+from manip_system.planning.ik import RejectReason
+from manip_system.planning.limits import iiwa14_limits
+from manip_system.planning.paths import densify
+from manip_system.planning.plans import Plan
+from tests.planning.conftest import grasp
+
+OBJECT_CENTRE = np.array([0.55, -0.15, 0.04])
+OBJECT_SIZE = (0.05, 0.05, 0.08)
+
+
+@pytest.fixture(scope="module")
+def scene_cloud() -> np.ndarray:
+    rng = np.random.default_rng(3)
+    return np.vstack([
+        box_surface_points(OBJECT_CENTRE, OBJECT_SIZE, rng=rng),
+        box_surface_points((0.55, 0.05, 0.06), (0.08, 0.08, 0.12), rng=rng),  # clutter
+        box_surface_points((0.55, -0.1, 0.0), (0.4, 0.6, 0.0), 0.02, rng),  # table top
+    ])
+
+
+def _assert_collision_free(planner, plan: Plan, cloud_xyz, held_xyz_G=None):
+    """Re-check every segment at the check resolution, independently of the planner's own checks."""
+    m = planner.model
+    cloud = planner.obstacle_cloud(cloud_xyz, plan.q_start)
+    for seg in plan.segments:
+        qs, step = densify(m, seg.path.waypoints, planner.config.check_resolution)
+        assert step <= planner.config.check_resolution + 1e-9
+        for q in qs:
+            hit = m.check(q)  # fixtures and self, always
+            assert hit is None, (seg.name, hit.describe())
+            if seg.name in ("transit", "transport", "retreat"):
+                hit = m.check(q, cloud=cloud, check_held=False)
+                assert hit is None, (seg.name, hit.describe())
+
+
+def test_pick_plan_reaches_key_poses_and_is_collision_free(fresh_planner, q_start, scene_cloud):
+    X = grasp(*(OBJECT_CENTRE + [0, 0, 0.02]), 0.2)
+    plan = fresh_planner.plan_pick(X, q_start, cloud_xyz_W=scene_cloud)
+    assert isinstance(plan, Plan), plan
+    assert [k.name for k in plan.key_poses] == ["pregrasp", "grasp", "lift"]
+    assert [s.name for s in plan.segments][-2:] == ["approach", "lift"]
+    for k in plan.key_poses:
+        X_got = fresh_planner.model.X_WG(k.q)
+        assert np.linalg.norm(X_got[:3, 3] - k.X_WG[:3, 3]) < 1e-3
+    np.testing.assert_allclose(plan.key_pose("pregrasp").X_WG[:3, 3], X[:3, 3] + [0, 0, 0.10], atol=1e-12)
+    np.testing.assert_allclose(plan.key_pose("lift").X_WG[:3, 3], X[:3, 3] + [0, 0, 0.10], atol=1e-12)
+    np.testing.assert_allclose(plan.q_start, q_start, atol=1e-12)
+    # The gripper closes after the approach and the arm holds still while it does.
+    t_close = plan.gripper[-1].time
+    assert plan.gripper_command(0.0)[0] == pytest.approx(0.107)
+    assert plan.gripper_command(t_close + 1e-6)[0] == 0.0
+    np.testing.assert_allclose(plan.sample(t_close + 0.2)[0], plan.key_pose("grasp").q, atol=1e-12)
+    # The object (about 5 x 5 x 8 cm) was segmented from the cloud and expressed in G.
+    obj = plan.held_object_xyz_G
+    assert len(obj) > 20 and np.ptp(obj[:, 2]) == pytest.approx(0.06, abs=0.015)
+    assert not fresh_planner.model.holding
+    _assert_collision_free(fresh_planner, plan, scene_cloud)
+
+
+def test_plans_respect_limits_at_1khz(fresh_planner, q_start):
+    plan = fresh_planner.plan_pick(grasp(0.6, -0.1, 0.1, 0.5), q_start)
+    assert isinstance(plan, Plan)
+    _, q, qd, qdd = plan.sample_grid(1e-3)
+    lim = iiwa14_limits().scaled(fresh_planner.config.speed_fraction)
+    assert np.max(np.abs(qd) / lim.velocity) <= 1.01
+    assert np.max(np.abs(qdd) / lim.acceleration) <= 1.01
+    assert np.abs(np.diff(q, axis=0)).max() <= 1.01 * lim.velocity.max() * 1e-3
+
+
+def test_place_plan_with_held_object(fresh_planner, q_start, scene_cloud):
+    pick = fresh_planner.plan_pick(grasp(*(OBJECT_CENTRE + [0, 0, 0.02])), q_start, cloud_xyz_W=scene_cloud)
+    assert isinstance(pick, Plan)
+    X_place = grasp(0.45, 0.25, 0.07, 0.4)
+    place = fresh_planner.plan_place(X_place, pick.q_end, held_object_xyz_G=pick.held_object_xyz_G,
+                                     cloud_xyz_W=scene_cloud)
+    assert isinstance(place, Plan), place
+    assert [k.name for k in place.key_poses] == ["preplace", "place", "retreat"]
+    assert place.gripper[0].width == 0.0 and place.gripper[-1].width == pytest.approx(0.107)
+    q_place = place.key_pose("place").q
+    assert np.linalg.norm(fresh_planner.model.X_WG(q_place)[:3, 3] - X_place[:3, 3]) < 1e-3
+    assert not fresh_planner.model.holding
+    _assert_collision_free(fresh_planner, place, scene_cloud)
+
+
+def test_transport_is_blocked_by_a_wall_of_points_then_detours(fresh_planner, q_start):
+    pick_q = fresh_planner.ik.solve(grasp(0.55, -0.3, 0.15), q_start).q
+    place = grasp(0.4, 0.2, 0.15)
+    # A 20 cm high wall between start and goal: the straight joint path sweeps through it.
+    wall = box_surface_points((0.52, 0.0, 0.1), (0.3, 0.02, 0.2), 0.01)
+    cloud = ObstacleCloud(wall, 0.01)
+    straight = fresh_planner._segment_check("transport", np.stack([pick_q, fresh_planner.ik.solve(place, pick_q).q]),
+                                            cloud)
+    assert not hasattr(straight, "free")
+    assert straight.reason is RejectReason.PATH_BLOCKED
+    plan = fresh_planner.plan_place(place, pick_q, cloud=cloud)
+    assert isinstance(plan, Plan), plan
+    assert plan.info["num_transit_legs"] == 3
+    for seg in plan.segments:
+        for q in densify(fresh_planner.model, seg.path.waypoints, 0.01)[0]:
+            assert fresh_planner.model.check(q, cloud=cloud) is None
+
+
+def test_filter_returns_first_feasible_with_typed_reasons(fresh_planner):
+    scene = make_scene(11)
+    res = fresh_planner.filter_candidates(scene["pick"], np.array([0.0, 0.35, 0.0, -1.65, 0.0, 1.15, 0.0]),
+                                          cloud_xyz_W=scene["cloud"])
+    assert res.success and res.index == 6
+    assert len(res.rejections) == 6 and [r.index for r in res.rejections] == list(range(6))
+    reasons = {r.reason for r in res.rejections}
+    assert reasons <= set(RejectReason) and RejectReason.UNREACHABLE in reasons
+    assert reasons & {RejectReason.COLLISION, RejectReason.PATH_BLOCKED}
+    for r in res.rejections:
+        assert r.where and r.detail and str(r.index) in r.describe()
+    far = [r for r in res.rejections if np.linalg.norm(scene["pick"][r.index][:2, 3]) > 1.2]
+    assert all(r.reason is RejectReason.UNREACHABLE for r in far)
+
+
+def test_filter_accepts_pose_proposals_and_reports_all_rejections(fresh_planner, q_start):
+    X = np.stack([grasp(1.7, 0.0, 0.2), grasp(1.6, 0.5, 0.1)])
+    res = fresh_planner.filter_candidates(PoseProposals(X, np.array([2.0, 1.0])), q_start)
+    assert not res.success and res.index == -1 and res.plan is None
+    assert [r.reason for r in res.rejections] == [RejectReason.UNREACHABLE] * 2
+
+
+def test_filter_bad_input(fresh_planner, q_start):
+    with pytest.raises(ValueError, match="empty"):
+        fresh_planner.filter_candidates(np.zeros((0, 4, 4)), q_start)
+    bad = np.stack([grasp(0.5, 0, 0.1), np.full((4, 4), np.nan)])
+    with pytest.raises(ValueError, match=r"candidates\[1\].*NaN"):
+        fresh_planner.filter_candidates(bad, q_start)
+    sheared = grasp(0.5, 0, 0.1)
+    sheared[0, 1] = 0.3
+    with pytest.raises(ValueError, match="rigid"):
+        fresh_planner.filter_candidates(sheared[None], q_start)
+    with pytest.raises(ValueError, match="stage"):
+        fresh_planner.filter_candidates(grasp(0.5, 0, 0.1)[None], q_start, stage="drop")
+    with pytest.raises(ValueError, match="q_current"):
+        fresh_planner.plan_pick(grasp(0.5, 0, 0.1), np.zeros(6))
