@@ -101,7 +101,10 @@ class ModelFileObject:
 
     def mesh_spatial_inertia(self) -> SpatialInertia:
         """Meshes only: M_OOo_O from the mesh's volume at uniform density."""
-        unit = CalcSpatialInertia(Mesh(str(self.resolved_path), self.scale), 1.0)
+        try:
+            unit = CalcSpatialInertia(Mesh(str(self.resolved_path), self.scale), 1.0)
+        except (ValueError, RuntimeError) as e:
+            raise ValueError(f"mesh {self.path!r}: no valid mass properties ({e})") from e
         mass = self.mass if self.mass is not None else DEFAULT_MESH_DENSITY * unit.get_mass()
         return SpatialInertia(mass, unit.get_com(), unit.get_unit_inertia())
 
