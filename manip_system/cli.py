@@ -46,7 +46,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if not args.scripted:
         raise CliError("the learned pipeline is not available yet; use --scripted")
-    run_scripted_episode = _load("manip_system.sim.scripted:run_scripted_episode")
+    run_scripted_episode = _load("manip_system.demos.scripted:run_scripted_episode")
     result = run_scripted_episode(task=args.task, seed=args.seed, meshcat=args.meshcat, record=args.record)
     _print_result(result, args.json)
     return 0 if result.get("success") else 1

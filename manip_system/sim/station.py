@@ -16,6 +16,7 @@ Cameras render only when an image or cloud output is evaluated.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,12 +57,15 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
-from manip_system.sim import models
+from manip_system.core.config import ConfigError
+from manip_system.sim import models, objects
 from manip_system.sim.perception import CameraModel, ScenePerception
 from manip_system.sim.scenario import CameraSpec, ObjectSpec, Scenario
 
 #: Joint-space PID gains of the iiwa's inverse-dynamics position controller.
 IIWA_KP, IIWA_KI, IIWA_KD = 100.0, 1.0, 20.0
+#: Scenario families that are clutter kinds of ``objects.ClutterItem``.
+CLUTTER_KINDS = ("box", "can", "sphere")
 
 
 @dataclass
@@ -134,18 +138,36 @@ def _add_table(plant: MultibodyPlant, scenario: Scenario) -> None:
     plant.RegisterVisualGeometry(world, X_WT, shape, "table_visual", np.array([0.62, 0.52, 0.42, 1.0]))
 
 
-def _add_object(plant: MultibodyPlant, parser, spec: ObjectSpec, scenario: Scenario):
-    """Add one scenario object; returns (model instance, procedural object or None)."""
-    from manip_system.sim import objects  # noqa: PLC0415  (pending: objects package)
+def make_object(spec: ObjectSpec, scenario: Scenario):
+    """The object model of ``spec``: a procedural instance (family, seed, split, overrides) or a file."""
+    if spec.family == "file":
+        return objects.ModelFileObject(path=str(scenario.resolve_file(spec.file)))
+    if spec.family in CLUTTER_KINDS:
+        obj = objects.ClutterItem.sample(spec.seed, spec.split, kind=spec.family)
+    elif spec.family in objects.FAMILIES:
+        obj = objects.FAMILIES[spec.family].sample(spec.seed, spec.split)
+    else:
+        known = sorted(set(objects.FAMILIES) - {"clutter"} | set(CLUTTER_KINDS) | {"file"})
+        raise ConfigError(f"object {spec.name!r}: unknown family {spec.family!r} (known: {', '.join(known)})")
+    if spec.params:
+        names = {f.name for f in dataclasses.fields(obj)}
+        unknown = sorted(set(spec.params) - names)
+        if unknown:
+            raise ConfigError(f"object {spec.name!r}: unknown parameter {unknown[0]!r} for {spec.family}")
+        obj = dataclasses.replace(obj, **spec.params)
+    return obj
 
-    obj = objects.make_object(spec, scenario)
-    instance = obj.add_to(plant, parser, spec.name)
-    body = plant.GetBodyByName(obj.body_name, instance)
+
+def _add_object(plant: MultibodyPlant, parser, spec: ObjectSpec, scenario: Scenario):
+    """Add one scenario object; returns (model instance, object model)."""
+    obj = make_object(spec, scenario)
+    instance = obj.add_to_plant(plant, spec.name, parser=parser)
+    body = plant.get_body(plant.GetBodyIndices(instance)[0])
     X_WO = RigidTransform(spec.pose.matrix())
     if spec.fixed:
         plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WO)
     else:
-        plant.SetDefaultFreeBodyPose(body, X_WO)
+        plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
     return instance, obj
 
 
