@@ -39,6 +39,9 @@ TABLE_POINTS = 2049
 #: The table covers [0, min(π, TAIL_SIGMAS·√(2ε))].
 TAIL_SIGMAS = 13.0
 
+#: Distinct ε values whose tables are built at once when each draw has its own ε.
+_TABLE_CHUNK = 256
+
 _LOG_HALF_SQRT_PI = math.log(math.sqrt(math.pi) / 2)
 
 
@@ -200,12 +203,32 @@ def score(R: Tensor, eps: float | Tensor) -> Tensor:
     return (torch.where(pos, d, torch.zeros_like(d))[..., None] * unit).to(R.dtype)
 
 
+def _series_log_f_rows(w: Tensor, eps: Tensor, l_max: int = SERIES_L_MAX) -> Tensor:
+    """log f for rows of angles ``w: [B, P]`` with one ``eps: [B]`` per row (Clenshaw recurrence)."""
+    ls = torch.arange(l_max + 1, dtype=torch.float64, device=w.device)
+    a = (2 * ls + 1) * torch.exp(-ls * (ls + 1) * eps[:, None])  # [B, L+1]
+    tail = torch.flip(torch.cumsum(torch.flip(a, (-1,)), -1), (-1,))
+    c = torch.cat((tail[:, :1], 2 * tail[:, 1:]), -1)
+    x = torch.cos(w)
+    b1 = torch.zeros_like(w)
+    b2 = torch.zeros_like(w)
+    for k in range(l_max, 0, -1):
+        b1, b2 = c[:, k : k + 1] + 2 * x * b1 - b2, b1
+    return torch.log(c[:, :1] + x * b1 - b2)
+
+
 def _tables(eps: Tensor, points: int = TABLE_POINTS) -> tuple[Tensor, Tensor]:
     """Inverse-CDF tables for ε: [B] (float64) -> angle grid [B, P] and normalised CDF [B, P]."""
     top = torch.clamp(TAIL_SIGMAS * torch.sqrt(2 * eps), max=math.pi)
     u = torch.linspace(0.0, 1.0, points, dtype=torch.float64, device=eps.device)
     grid = top[:, None] * u  # [B, P]
-    dens = angle_density(grid, eps[:, None])
+    log_f_rows = torch.empty_like(grid)
+    closed = eps <= EPS_SWITCH
+    if bool(closed.any()):
+        log_f_rows[closed] = _closed_form(grid[closed], eps[closed][:, None])[0]
+    if not bool(closed.all()):
+        log_f_rows[~closed] = _series_log_f_rows(grid[~closed], eps[~closed])
+    dens = 2 * torch.sin(0.5 * grid) ** 2 / math.pi * torch.exp(log_f_rows)
     steps = 0.5 * (dens[:, 1:] + dens[:, :-1]) * (grid[:, 1:] - grid[:, :-1])
     cdf = torch.cat((torch.zeros_like(steps[:, :1]), torch.cumsum(steps, -1)), -1)
     return grid, cdf / cdf[:, -1:]
@@ -257,8 +280,13 @@ def sample_angle(
     if e.shape != (n,):
         raise ValueError(f"eps must be a float or a tensor of shape [{n}], got {list(e.shape)}")
     uniq, inv = torch.unique(e, return_inverse=True)
-    grid, cdf = _tables(uniq)
-    return _invert(grid[inv], cdf[inv], u[:, None])[:, 0]
+    out = torch.empty(n, dtype=torch.float64, device=device)
+    for lo in range(0, uniq.shape[0], _TABLE_CHUNK):  # bounded memory for many distinct ε
+        grid, cdf = _tables(uniq[lo : lo + _TABLE_CHUNK])
+        sel = (inv >= lo) & (inv < lo + _TABLE_CHUNK)
+        rows = inv[sel] - lo
+        out[sel] = _invert(grid[rows], cdf[rows], u[sel][:, None])[:, 0]
+    return out
 
 
 def sample(

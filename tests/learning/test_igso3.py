@@ -174,3 +174,20 @@ def test_bad_eps_raises(bad: float) -> None:
         igso3.log_density(torch.eye(3), bad)
     with pytest.raises(ValueError, match="eps"):
         igso3.sample(torch.tensor([0.1, bad]), 2)
+
+
+def test_per_draw_tables_are_chunked_consistently(monkeypatch: pytest.MonkeyPatch) -> None:
+    eps = torch.linspace(1e-3, 4.0, 300, dtype=torch.float64)[
+        torch.randperm(300, generator=torch.Generator().manual_seed(0))
+    ]
+    whole = igso3.sample_angle(eps, 300, generator=torch.Generator().manual_seed(8))
+    monkeypatch.setattr(igso3, "_TABLE_CHUNK", 7)
+    chunked = igso3.sample_angle(eps, 300, generator=torch.Generator().manual_seed(8))
+    assert torch.equal(whole, chunked)
+    # each draw comes from its own ε's table: compare with the one-table path on the same uniform
+    u = torch.rand(300, generator=torch.Generator().manual_seed(8), dtype=torch.float64)
+    for i in (0, 123, 299):
+        grid, cdf = igso3._tables(eps[i : i + 1])
+        assert (
+            abs(float(igso3._invert(grid, cdf, u[i : i + 1, None])[0, 0]) - float(whole[i])) < 1e-14
+        )
