@@ -252,3 +252,115 @@ def test_controller_plant_matches_full_plant_dynamics():
     assert np.allclose((X_W7.inverse() @ X_WB).GetAsMatrix4(), models.default_X_7B().GetAsMatrix4())
     with pytest.raises(ValueError, match="opening"):
         models.wsg_spatial_inertia(0.5)
+
+
+def test_drake_fetch_branch(monkeypatch, fake_drake_models):
+    monkeypatch.delenv(models.ENV_VAR, raising=False)
+    monkeypatch.setenv(models.FETCH_TIMEOUT_ENV_VAR, "5")
+    seen = []
+
+    def fake_fetch(timeout_s):
+        seen.append(timeout_s)
+        return fake_drake_models
+
+    monkeypatch.setattr(models, "_try_drake_fetch", fake_fetch)
+    res = models.resolve_drake_models()
+    assert (res.source, res.drake_models_dir, seen) == ("drake", fake_drake_models, [5.0])
+    plant, _, robot = _build()
+    assert robot.source == "drake" and plant.num_positions() == 9
+
+
+def _lift_sim(obj, X_OG, opening: float):
+    """WSG on a vertical PD slider: close on the object (resting on a table), lift 15 cm, hold.
+
+    Returns the object's height after the lift and its slip relative to the gripper over the hold.
+    """
+    from pydrake.geometry import (
+        AddContactMaterial,
+        AddRigidHydroelasticProperties,
+        Box,
+        ProximityProperties,
+    )
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import (
+        ApplyMultibodyPlantConfig,
+        CoulombFriction,
+        MultibodyPlantConfig,
+    )
+    from pydrake.multibody.tree import PdControllerGains, PrismaticJoint, SpatialInertia
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from manip_system.core.frames import X_GB
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.002)
+    ApplyMultibodyPlantConfig(
+        MultibodyPlantConfig(
+            time_step=0.002,
+            discrete_contact_approximation="sap",
+            contact_model="hydroelastic_with_fallback",
+        ),
+        plant,
+    )
+    table = ProximityProperties()
+    AddRigidHydroelasticProperties(0.01, table)
+    AddContactMaterial(1.0, None, CoulombFriction(1.0, 1.0), table)
+    plant.RegisterCollisionGeometry(
+        plant.world_body(), RigidTransform([0, 0, -0.05]), Box(1, 1, 0.1), "table", table
+    )
+    parser = models.make_parser(plant)
+    res = models.configure_package_map(parser.package_map())
+    (wsg,) = parser.AddModelsFromString(models.wsg_sdf_with_pads(res.wsg_file()), "sdf")
+    lifter = plant.AddRigidBody("lifter", wsg, SpatialInertia.SolidBoxWithMass(1.0, 0.1, 0.1, 0.1))
+    slider = plant.AddJoint(
+        PrismaticJoint("lift", plant.world_frame(), lifter.body_frame(), [0, 0, 1])
+    )
+    plant.AddJointActuator("lift", slider, 1000.0).set_controller_gains(
+        PdControllerGains(p=2e4, d=2e3)
+    )
+    plant.WeldFrames(
+        lifter.body_frame(), plant.GetFrameByName("body", wsg), RigidTransform(X_OG @ X_GB)
+    )
+    obj.add_to_plant(plant, "obj")
+    for j in models.WSG_JOINTS:  # ~25 N squeeze at the closing error of the grasp
+        plant.GetJointActuatorByName(j).set_controller_gains(PdControllerGains(p=5000, d=50))
+    plant.Finalize()
+    # Desired [left, right, lift] in actuator order: close by 0.4 s, lift 0.5 -> 1.3 s, hold.
+    ts = [0.0, 0.4, 0.5, 1.3, 3.5]
+    Q = np.array([[-opening, 0, 0, 0, 0], [opening, 0, 0, 0, 0], [0, 0, 0, 0.15, 0.15]])
+    src = builder.AddSystem(
+        TrajectorySource(PiecewisePolynomial.FirstOrderHold(ts, Q), output_derivative_order=1)
+    )
+    builder.Connect(src.get_output_port(), plant.get_desired_state_input_port(wsg))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    pc = plant.GetMyMutableContextFromRoot(sim.get_mutable_context())
+    plant.get_actuation_input_port(wsg).FixValue(pc, np.zeros(3))
+    plant.GetJointByName("left_finger_sliding_joint").set_translation(pc, -opening)
+    plant.GetJointByName("right_finger_sliding_joint").set_translation(pc, opening)
+    body, gripper = plant.GetBodyByName(obj.LINK), plant.GetBodyByName("body", wsg)
+
+    def X_GO():
+        return plant.EvalBodyPoseInWorld(pc, gripper).inverse() @ plant.EvalBodyPoseInWorld(
+            pc, body
+        )
+
+    sim.AdvanceTo(1.5)
+    X0 = X_GO()
+    sim.AdvanceTo(3.5)
+    slip = np.linalg.norm(X_GO().translation() - X0.translation())
+    return plant.EvalBodyPoseInWorld(pc, body).translation()[2], slip
+
+
+@pytest.mark.slow
+def test_compliant_pads_lift_and_hold_mug_and_bottle(primitive_env):
+    """The pads hold a mug by its rim and a bottle by its cap through a 15 cm lift and 2 s hold."""
+    from manip_system.sim.objects import Bottle, Mug
+
+    mug, bottle = Mug.sample(0), Bottle.sample(0)
+    z_mug, slip_mug = _lift_sim(mug, mug.rim_grasp(np.pi), mug.rim_grasp_opening / 2)
+    z_bottle, slip_bottle = _lift_sim(bottle, bottle.cap_grasp(0.4), 0.04)
+    assert z_mug > 0.13 and slip_mug < 0.005, (z_mug, slip_mug)
+    assert z_bottle > 0.14 and slip_bottle < 0.002, (z_bottle, slip_bottle)

@@ -387,3 +387,74 @@ def test_model_file_objects(tmp_path):
     with pytest.raises(ValueError, match="inside_out.obj"):
         ModelFileObject(str(inside_out)).add_to_plant(MultibodyPlant(0.0))
     assert dataclasses.replace(from_sdf).params()["path"] == str(sdf)
+
+
+@pytest.mark.slow
+def test_mug_released_at_hang_pose_hangs_on_the_peg():
+    """Released at X_O_mug_hang, the mug drops onto the peg and, 3 s later, still hangs on it
+    (it may still swing a little), touching the hanger and not the table."""
+    from pydrake.geometry import (
+        AddContactMaterial,
+        AddRigidHydroelasticProperties,
+        Box,
+        ProximityProperties,
+    )
+    from pydrake.multibody.plant import (
+        ApplyMultibodyPlantConfig,
+        CoulombFriction,
+        MultibodyPlantConfig,
+    )
+    from pydrake.systems.analysis import Simulator
+
+    m, h = Mug.sample(1), Hanger.sample(1)
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.002)
+    ApplyMultibodyPlantConfig(
+        MultibodyPlantConfig(
+            time_step=0.002,
+            discrete_contact_approximation="sap",
+            contact_model="hydroelastic_with_fallback",
+        ),
+        plant,
+    )
+    table = ProximityProperties()
+    AddRigidHydroelasticProperties(0.01, table)
+    AddContactMaterial(1.0, None, CoulombFriction(1.0, 1.0), table)
+    plant.RegisterCollisionGeometry(
+        plant.world_body(), RigidTransform([0, 0, -0.05]), Box(1, 1, 0.1), "table", table
+    )
+    m.add_to_plant(plant, "mug")
+    h.add_to_plant(plant, "hanger")
+    plant.Finalize()
+    sim = Simulator(builder.Build())
+    pc = plant.GetMyMutableContextFromRoot(sim.get_mutable_context())
+    plant.SetFreeBodyPose(pc, plant.GetBodyByName("hanger"), RigidTransform())
+    plant.SetFreeBodyPose(pc, plant.GetBodyByName("mug"), RigidTransform(h.X_O_mug_hang(m)))
+    sim.AdvanceTo(3.0)
+    X_WM = plant.EvalBodyPoseInWorld(pc, plant.GetBodyByName("mug")).GetAsMatrix4()
+    drop = h.X_O_mug_hang(m)[2, 3] - X_WM[2, 3]
+    assert 0.0 < drop < 0.08, drop  # it fell onto the peg, not to the table
+    # Still threaded: the hole's centre is within a hole's size of the peg's axis.
+    p_P = (np.linalg.inv(h.X_OP) @ X_WM @ m.X_OH)[:3, 3]
+    assert np.hypot(p_P[0], p_P[1]) < m.hole_width and 0 < p_P[2] < h.peg_length
+    contacts = plant.get_contact_results_output_port().Eval(pc)
+    inspector = scene_graph.model_inspector()
+
+    def body_of(g):
+        return plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name()
+
+    pairs = [
+        {
+            body_of(contacts.hydroelastic_contact_info(i).contact_surface().id_M()),
+            body_of(contacts.hydroelastic_contact_info(i).contact_surface().id_N()),
+        }
+        for i in range(contacts.num_hydroelastic_contacts())
+    ] + [
+        {
+            plant.get_body(contacts.point_pair_contact_info(i).bodyA_index()).name(),
+            plant.get_body(contacts.point_pair_contact_info(i).bodyB_index()).name(),
+        }
+        for i in range(contacts.num_point_pair_contacts())
+    ]
+    partners = set().union(*(p - {"mug"} for p in pairs if "mug" in p))
+    assert partners == {"hanger"}, pairs  # on the peg; not on the table (the world body)
