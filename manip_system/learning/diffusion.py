@@ -96,6 +96,7 @@ class NoisyBatch:
         x_ref: [B, 3] reference points in G [m].
         ref_index: [B] indices of x_ref in the grasp cloud (−1 where given directly).
         in_contact: whether the reference points were drawn from contact (False: uniform fallback).
+        loss_length_unit: the config's :attr:`DiffusionConfig.loss_length_unit`, used by :meth:`loss`.
     """
 
     X: Tensor
@@ -106,8 +107,9 @@ class NoisyBatch:
     x_ref: Tensor
     ref_index: Tensor
     in_contact: bool
+    loss_length_unit: float = 0.01
 
-    def loss(self, pred_omega: Tensor, pred_v: Tensor, length_unit: float = 0.01) -> Tensor:
+    def loss(self, pred_omega: Tensor, pred_v: Tensor, length_unit: float | None = None) -> Tensor:
         """Variance-weighted denoising score-matching loss (scalar).
 
         ``mean_b t_b (|ŝ_ω − s_ω|² + u² |ŝ_v − s_v|²)`` with ``u = length_unit``: the translational
@@ -116,7 +118,7 @@ class NoisyBatch:
         Args:
             pred_omega: [B, 3] predicted s_ω (SI units, like the targets).
             pred_v: [B, 3] predicted s_v [1/m].
-            length_unit: see :attr:`DiffusionConfig.loss_length_unit`.
+            length_unit: overrides :attr:`loss_length_unit` (see :class:`DiffusionConfig`).
         """
         if pred_omega.shape != self.s_omega.shape or pred_v.shape != self.s_v.shape:
             raise ValueError(
@@ -125,7 +127,8 @@ class NoisyBatch:
             )
         w = self.loss_weight[:, None]
         d_omega = w * (pred_omega - self.s_omega)
-        d_v = w * (pred_v - self.s_v) * length_unit
+        unit = self.loss_length_unit if length_unit is None else length_unit
+        d_v = w * (pred_v - self.s_v) * unit
         return (d_omega.pow(2).sum(-1) + d_v.pow(2).sum(-1)).mean()
 
 
@@ -151,7 +154,7 @@ def _check_times(t: Tensor | float, like: Tensor) -> Tensor:
 
 
 def contact_counts(
-    X_WG0: Tensor, scene_xyz_W: Tensor, grasp_xyz_G: Tensor, radius: float, chunk: int = 1 << 22
+    X_WG0: Tensor, scene_xyz_W: Tensor, grasp_xyz_G: Tensor, radius: float, chunk: int = 1 << 20
 ) -> Tensor:
     """Number of scene points within ``radius`` of each grasp point, scene mapped into G by X₀⁻¹.
 
@@ -230,6 +233,11 @@ def draw_noise(
 
     Draw order: IGSO(3) angles, axes, then the translation normals.
 
+    Args:
+        t: [B] times, > 0 (floating point).
+        kernel: scales.
+        generator: torch.Generator (same seed, same draws).
+
     Returns:
         (δR [B, 3, 3], δx [B, 3]) in t's dtype and device.
     """
@@ -301,6 +309,13 @@ def apply_noise(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Deterministic part of the corruption: noisy poses and targets from given draws.
 
+    Args:
+        X_WG0: [4, 4] (or [B, 4, 4]) clean gripper pose.
+        x_ref: [B, 3] reference points in G [m].
+        dR: [B, 3, 3], dx: [B, 3]: the raw noise (see :func:`draw_noise`).
+        t: [B] times.
+        kernel: scales.
+
     Returns:
         (X [B, 4, 4], s_omega [B, 3], s_v [B, 3]).
     """
@@ -353,4 +368,5 @@ def corrupt(
         x_ref=x_ref,
         ref_index=idx,
         in_contact=in_contact,
+        loss_length_unit=cfg.loss_length_unit,
     )

@@ -278,6 +278,8 @@ def test_corrupt_batch_shapes_seeding_and_loss() -> None:
     assert abs(float(loss.detach()) - float(3 * t.mean())) < 1e-5  # mean_b t_b · |1|²·3
     loss.backward()
     assert torch.allclose(pred_v.grad, (2 * t / 20)[:, None].expand(20, 3), atol=1e-7)
+    assert a.loss_length_unit == 0.01
+    assert abs(float(a.loss(a.s_omega, a.s_v + 1.0)) - float(3e-4 * t.mean())) < 1e-8  # (1 · 0.01)²
     with pytest.raises(ValueError, match="shapes"):
         a.loss(a.s_omega[:3], a.s_v)
 
