@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -10,6 +11,8 @@ from manip_system.planning.collision import Collision
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.paths import PathCheck
 from manip_system.planning.timing import TimedPath
+
+_PLAN_UIDS = itertools.count(1)
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,9 @@ class PlanSegment:
 class Plan:
     """A complete timed pick or place motion of the arm and gripper.
 
+    ``uid`` is unique per plan within a process (and survives copies), so a system receiving plans
+    through a port can tell a new plan from a copy of the current one.
+
     Attributes:
         stage: "pick" or "place".
         key_poses: the solved key poses, in order.
@@ -84,6 +90,7 @@ class Plan:
     duration: float
     held_object_xyz_G: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     info: dict = field(default_factory=dict)
+    uid: int = field(default_factory=lambda: next(_PLAN_UIDS))
 
     @property
     def q_start(self) -> np.ndarray:
@@ -106,6 +113,14 @@ class Plan:
             if t < seg.t_end:
                 return seg.path.sample(max(0.0, t - seg.t_start))
         return self.q_end, np.zeros(7), np.zeros(7)
+
+    def segment_index(self, t: float) -> int:
+        """Index of the segment running at plan time ``t`` (a dwell belongs to the segment before it)."""
+        k = 0
+        for i, seg in enumerate(self.segments):
+            if seg.t_start <= t:
+                k = i
+        return k
 
     def sample_grid(self, dt: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Sample the whole plan every ``dt`` s: (t ``[T]``, q, qd, qdd each ``[T, 7]``)."""
