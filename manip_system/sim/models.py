@@ -30,7 +30,9 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import PackageMap, Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex, SpatialInertia
+from pydrake.multibody.tree import FixedOffsetFrame, ModelInstanceIndex, SpatialInertia
+
+from manip_system.core.frames import X_BG
 
 _log = logging.getLogger(__name__)
 
@@ -50,6 +52,9 @@ IIWA_URL = f"package://drake_models/{IIWA_REL}"
 WSG_URL = f"package://drake_models/{WSG_REL}"
 PRIMITIVE_IIWA_URL = f"package://{PACKAGE_NAME}/robots/iiwa14_primitive.urdf"
 PRIMITIVE_WSG_URL = f"package://{PACKAGE_NAME}/robots/wsg_50_primitive.sdf"
+
+#: Name of the gripper frame G (``core.frames.X_BG`` in the WSG body frame) added to the plants.
+GRIPPER_FRAME = "gripper_G"
 
 IIWA_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
 WSG_JOINTS = ("left_finger_sliding_joint", "right_finger_sliding_joint")
@@ -255,7 +260,8 @@ class RobotModels:
         base_frame: iiwa base frame name (welded to the world at the origin).
         flange_frame: iiwa last link, where the gripper is welded.
         ee_frame: iiwa flange frame (``iiwa_link_ee``, z = 0.045 on link 7).
-        wsg_body_frame: WSG body frame B (gripper frame G is ``core.frames.X_BG`` in it).
+        wsg_body_frame: WSG body frame B.
+        gripper_frame: the gripper frame G (``core.frames.X_BG`` in B), a frame of the WSG instance.
         X_7B: pose of B in ``iiwa_link_7``, 4x4.
     """
 
@@ -266,7 +272,10 @@ class RobotModels:
     flange_frame: str = "iiwa_link_7"
     ee_frame: str = "iiwa_link_ee"
     wsg_body_frame: str = "body"
-    X_7B: np.ndarray = dataclasses.field(default_factory=lambda: default_X_7B().GetAsMatrix4())
+    gripper_frame: str = GRIPPER_FRAME
+    X_7B: np.ndarray = dataclasses.field(
+        default_factory=lambda: default_X_7B().GetAsMatrix4(), compare=False
+    )
 
 
 def _tag(name: str) -> str:
@@ -365,9 +374,9 @@ def add_iiwa_and_wsg(
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", iiwa))
     (wsg,) = parser.AddModelsFromString(wsg_sdf_with_pads(res.wsg_file()), "sdf")
     plant.RenameModelInstance(wsg, wsg_name)
-    plant.WeldFrames(
-        plant.GetFrameByName("iiwa_link_7", iiwa), plant.GetFrameByName("body", wsg), X_7B_rt
-    )
+    body_frame = plant.GetFrameByName("body", wsg)
+    plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa), body_frame, X_7B_rt)
+    plant.AddFrame(FixedOffsetFrame(GRIPPER_FRAME, body_frame, RigidTransform(X_BG)))
     return RobotModels(iiwa=iiwa, wsg=wsg, source=res.source, X_7B=X_7B_rt.GetAsMatrix4())
 
 
@@ -378,12 +387,14 @@ class ControllerRobot:
     Attributes:
         iiwa: the iiwa model instance.
         gripper_body: name of the rigid body standing in for the welded WSG (its frame is B).
+        gripper_frame: the gripper frame G (``core.frames.X_BG`` in B), in the iiwa instance.
         X_7B: pose of B in ``iiwa_link_7``, 4x4.
     """
 
     iiwa: ModelInstanceIndex
     gripper_body: str
-    X_7B: np.ndarray
+    gripper_frame: str
+    X_7B: np.ndarray = dataclasses.field(compare=False)
 
 
 def wsg_spatial_inertia(opening: float = 0.0) -> SpatialInertia:
@@ -421,7 +432,7 @@ def add_controller_robot(
     """Add the 7-DoF iiwa with a rigid stand-in for the WSG welded to link 7 (for control and IK).
 
     The stand-in body ``wsg_body`` carries the WSG's composite inertia (at ``wsg_opening``) and its
-    body frame is the WSG body frame B, so ``core.frames.X_BG`` applies to it. It has no geometry.
+    body frame is the WSG body frame B; the frame ``gripper_G`` on it is G. It has no geometry.
 
     Args:
         plant: an unfinalized plant (with or without SceneGraph).
@@ -440,7 +451,10 @@ def add_controller_robot(
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", iiwa))
     body = plant.AddRigidBody("wsg_body", iiwa, wsg_spatial_inertia(wsg_opening))
     plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa), body.body_frame(), X_7B_rt)
-    return ControllerRobot(iiwa=iiwa, gripper_body="wsg_body", X_7B=X_7B_rt.GetAsMatrix4())
+    plant.AddFrame(FixedOffsetFrame(GRIPPER_FRAME, body.body_frame(), RigidTransform(X_BG)))
+    return ControllerRobot(
+        iiwa=iiwa, gripper_body="wsg_body", gripper_frame=GRIPPER_FRAME, X_7B=X_7B_rt.GetAsMatrix4()
+    )
 
 
 def make_controller_plant(

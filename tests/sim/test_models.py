@@ -14,6 +14,7 @@ from pydrake.geometry import Role, Sphere
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
+from manip_system.core import frames
 from manip_system.sim import models
 
 FACT_LIMITS = {  # joint: (limit, velocity, effort) from the facts file
@@ -102,6 +103,12 @@ def _check_robot(plant: MultibodyPlant, robot: models.RobotModels) -> None:
     )
     assert np.allclose(X_7B.GetAsMatrix4(), robot.X_7B, atol=1e-12)
     assert np.allclose(X_7B.translation(), [0, 0, 0.09])
+    X_BG = plant.CalcRelativeTransform(
+        ctx,
+        plant.GetFrameByName("body", robot.wsg),
+        plant.GetFrameByName(robot.gripper_frame, robot.wsg),
+    )
+    assert np.allclose(X_BG.GetAsMatrix4(), frames.X_BG)
     # Fingertips point along +y_B and B's y axis is link 7's z axis (straight out of the flange).
     assert np.allclose(X_7B.rotation().matrix()[:, 1], [0, 0, 1], atol=1e-12)
     # The arm at q = 0 stands straight up: the joint offsets along the chain sum to 1.261 m.
@@ -249,6 +256,9 @@ def test_controller_plant_matches_full_plant_dynamics():
     assert np.allclose(ctrl.CalcGravityGeneralizedForces(c_ctx), g_full, atol=1e-9)
     X_W7 = ctrl.GetFrameByName("iiwa_link_7").CalcPoseInWorld(c_ctx)
     X_WB = ctrl.GetFrameByName("wsg_body").CalcPoseInWorld(c_ctx)
+    X_WG_full = plant.GetFrameByName(robot.gripper_frame).CalcPoseInWorld(ctx)
+    X_WG_ctrl = ctrl.GetFrameByName(models.GRIPPER_FRAME).CalcPoseInWorld(c_ctx)
+    assert np.allclose(X_WG_full.GetAsMatrix4(), X_WG_ctrl.GetAsMatrix4(), atol=1e-12)
     assert np.allclose((X_W7.inverse() @ X_WB).GetAsMatrix4(), models.default_X_7B().GetAsMatrix4())
     with pytest.raises(ValueError, match="opening"):
         models.wsg_spatial_inertia(0.5)

@@ -124,6 +124,9 @@ def test_bad_parameters_and_splits_are_named():
         Bottle(cap_radius=0.006)
     with pytest.raises(ValueError, match="split"):
         Mug.sample(0, "train")
+    with pytest.raises(ValueError, match="Tray.rgba"):
+        Tray(rgba=(1.0, 0.0, 2.0, 1.0))
+    assert Mug(rgba=[1, 0, 0, 1]) == Mug(rgba=(1.0, 0.0, 0.0, 1.0))  # YAML lists welcome
     with pytest.raises(ValueError, match="overlaps"):
         ParamRange(((0.0, 1.0),), ((0.5, 2.0),))
     with pytest.raises(ValueError, match="ContactSpec.model"):
@@ -273,6 +276,7 @@ def test_hanger_peg_frame_and_tip():
     h = Hanger.sample(4)
     scene = Scene({"hanger": h})
     X_OP = h.X_OP
+    assert np.array_equal(h.X_HP, X_OP)
     z = X_OP[:3, 2]
     assert np.arcsin(z[2]) == pytest.approx(h.peg_angle)
     assert X_OP[2, 0] > 0  # x_P points up

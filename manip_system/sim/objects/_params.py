@@ -91,10 +91,17 @@ def random_rgba(
     return (round(r, 4), round(g, 4), round(b, 4), 1.0)
 
 
-def check_rgba(rgba: tuple[float, ...], where: str) -> None:
-    """Raise ValueError naming ``where`` unless ``rgba`` is 4 numbers in [0, 1]."""
+def coerce_rgba(obj: object, field: str = "rgba") -> None:
+    """Store ``obj.field`` as a tuple of 4 floats in [0, 1] (YAML gives lists), else ValueError."""
+    where = f"{type(obj).__name__}.{field}"
+    value = getattr(obj, field)
+    try:
+        rgba = tuple(float(c) for c in value)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where} must be 4 numbers in [0, 1], got {value!r}") from e
     if len(rgba) != 4 or not all(0.0 <= c <= 1.0 for c in rgba):
-        raise ValueError(f"{where}.rgba must be 4 numbers in [0, 1], got {rgba}")
+        raise ValueError(f"{where} must be 4 numbers in [0, 1], got {value!r}")
+    object.__setattr__(obj, field, rgba)
 
 
 def check_positive(obj: object, names: tuple[str, ...]) -> None:

@@ -20,7 +20,7 @@ from manip_system.sim.objects._geometry import (
     mass_element,
     pose,
 )
-from manip_system.sim.objects._params import ParamRange, check_positive, check_rgba, random_rgba
+from manip_system.sim.objects._params import ParamRange, check_positive, coerce_rgba, random_rgba
 
 #: The neck's radius is the cap's radius less this [m].
 NECK_INSET = 0.002
@@ -77,8 +77,8 @@ class Bottle(ProceduralObject):
                 "mass",
             ),
         )
-        check_rgba(self.rgba, "Bottle")
-        check_rgba(self.cap_rgba, "Bottle.cap")
+        coerce_rgba(self)
+        coerce_rgba(self, "cap_rgba")
         if self.neck_radius < 0.005:
             raise ValueError(f"Bottle.cap_radius {self.cap_radius} leaves a neck under 5 mm")
         if self.cap_radius > 0.8 * self.body_radius:

@@ -16,8 +16,8 @@ from manip_system.sim.objects._geometry import Part, mass_element, pose
 from manip_system.sim.objects._params import (
     ParamRange,
     as_rng,
-    check_rgba,
     check_split,
+    coerce_rgba,
     random_rgba,
 )
 
@@ -66,7 +66,7 @@ class ClutterItem(ProceduralObject):
             )
         if not (np.isfinite(self.mass) and self.mass > 0):
             raise ValueError(f"ClutterItem.mass must be > 0, got {self.mass}")
-        check_rgba(self.rgba, "ClutterItem")
+        coerce_rgba(self)
 
     @classmethod
     def sample(

@@ -13,7 +13,7 @@ from pydrake.multibody.tree import SpatialInertia
 
 from manip_system.sim.objects._base import ProceduralObject
 from manip_system.sim.objects._geometry import Part, frame_from_axes, mass_element, pose
-from manip_system.sim.objects._params import ParamRange, check_positive, check_rgba
+from manip_system.sim.objects._params import ParamRange, check_positive, coerce_rgba
 from manip_system.sim.objects.mug import Mug
 
 #: Relative density of the base (a heavy foot keeps the hanger from tipping).
@@ -78,7 +78,7 @@ class Hanger(ProceduralObject):
                 "mass",
             ),
         )
-        check_rgba(self.rgba, "Hanger")
+        coerce_rgba(self)
         if not 0.0 <= self.peg_angle <= 1.2:
             raise ValueError(f"Hanger.peg_angle must be in [0, 1.2] rad, got {self.peg_angle}")
         if self.peg_radius >= self.post_radius:
@@ -161,6 +161,11 @@ class Hanger(ProceduralObject):
         """
         up = np.array([-np.sin(self.peg_angle), 0.0, np.cos(self.peg_angle)])
         return frame_from_axes(self.p_O_peg_root, x=up, z=self.peg_axis)
+
+    @property
+    def X_HP(self) -> np.ndarray:
+        """Alias of :attr:`X_OP` (H = the hanger's object frame)."""
+        return self.X_OP
 
     def hang_distance(self, mug: Mug) -> float:
         """Distance along the peg from P's origin to the mug's hole centre when hung [m]."""

@@ -17,7 +17,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import CalcSpatialInertia, ModelInstanceIndex, SpatialInertia
 
 from manip_system.sim.objects._geometry import ContactSpec
-from manip_system.sim.objects._params import check_rgba
+from manip_system.sim.objects._params import coerce_rgba
 
 MODEL_SUFFIXES = (".sdf", ".urdf", ".xml", ".dmd.yaml")
 MESH_SUFFIXES = (".obj", ".gltf", ".glb", ".vtk", ".stl")
@@ -77,7 +77,7 @@ class ModelFileObject:
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise ValueError(f"ModelFileObject.scale must be > 0, got {self.scale}")
         if self.rgba is not None:
-            check_rgba(self.rgba, "ModelFileObject")
+            coerce_rgba(self)
 
     @property
     def resolved_path(self) -> Path:

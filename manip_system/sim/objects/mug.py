@@ -23,7 +23,7 @@ from manip_system.sim.objects._geometry import (
     pose,
     segment_pose,
 )
-from manip_system.sim.objects._params import ParamRange, check_positive, check_rgba
+from manip_system.sim.objects._params import ParamRange, check_positive, coerce_rgba
 
 #: Default distance from the rim top down to the gripper frame origin for a rim grasp [m]
 #: (the WSG pad then covers the wall from 5 mm to 25 mm below the rim).
@@ -78,7 +78,7 @@ class Mug(ProceduralObject):
             self,
             ("radius", "height", "wall", "handle_reach", "handle_span", "handle_bar", "mass"),
         )
-        check_rgba(self.rgba, "Mug")
+        coerce_rgba(self)
         if not 1.2 <= self.handle_exponent <= 6.0:
             raise ValueError(f"Mug.handle_exponent must be in [1.2, 6], got {self.handle_exponent}")
         if self.wall_segments < 8 or self.handle_segments < 4:

@@ -12,7 +12,7 @@ from pydrake.multibody.tree import SpatialInertia
 
 from manip_system.sim.objects._base import ProceduralObject
 from manip_system.sim.objects._geometry import Part, mass_element, pose
-from manip_system.sim.objects._params import ParamRange, check_positive, check_rgba
+from manip_system.sim.objects._params import ParamRange, check_positive, coerce_rgba
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +52,7 @@ class Tray(ProceduralObject):
         check_positive(
             self, ("length", "width", "plate_thickness", "rim_height", "rim_thickness", "mass")
         )
-        check_rgba(self.rgba, "Tray")
+        coerce_rgba(self)
         if min(self.length, self.width) < 2 * self.rim_thickness + 0.05:
             raise ValueError(
                 f"Tray: length {self.length} / width {self.width} leave under 5 cm inside the rim"
