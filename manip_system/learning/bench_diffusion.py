@@ -7,7 +7,8 @@ Measures, as medians over repeats on the current machine (CPU unless CUDA is ask
 - drawing 10k rotations with a distinct ε per draw (10k tables);
 - building one training batch with :func:`manip_system.learning.diffusion.corrupt`: a 2k-point
   scene, a 500-point grasp cloud, 20 noisy poses over the default training intervals, float32;
-  and its two parts (contact counts; noise draws and targets).
+  and its two parts (contact counts; noise draws and targets), and the batch with the contact
+  counts computed once per demonstration beforehand.
 """
 
 from __future__ import annotations
@@ -109,6 +110,10 @@ def run(repeats: int = 30, threads: int = 1, device: str = "cpu") -> dict:
             diffusion.corrupt(X0, scene, grasp, t, cfg, g)
 
         results["training_batch"] = _median_ms(batch, repeats)
+        counts = diffusion.contact_counts(X0, scene, grasp, cfg.contact_radius)
+        results["training_batch_precomputed_counts"] = _median_ms(
+            lambda: diffusion.corrupt(X0, scene, grasp, t, cfg, g, counts=counts), repeats
+        )
         results["training_batch.contact_counts"] = _median_ms(
             lambda: diffusion.contact_counts(X0, scene, grasp, cfg.contact_radius), repeats
         )

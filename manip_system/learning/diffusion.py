@@ -183,10 +183,13 @@ def contact_counts(
     counts = torch.zeros(grasp.shape[0], dtype=torch.int64, device=grasp.device)
     if near.shape[0] == 0:
         return counts
+    # squared distances as |a|² + |b|² − 2a·b in float64 (a matrix product; rounding ~1e-17 m²)
+    a, b = grasp.to(torch.float64), near.to(torch.float64)
+    a2, b2 = (a * a).sum(-1), (b * b).sum(-1)
     step = max(1, chunk // near.shape[0])
-    r2 = radius * radius
+    r2 = float(radius) ** 2
     for i in range(0, grasp.shape[0], step):
-        d2 = ((grasp[i : i + step, None, :] - near[None]) ** 2).sum(-1)
+        d2 = a2[i : i + step, None] + b2[None] - 2 * (a[i : i + step] @ b.T)
         counts[i : i + step] = (d2 <= r2).sum(-1)
     return counts
 
@@ -331,6 +334,7 @@ def corrupt(
     t: Tensor,
     config: DiffusionConfig | None = None,
     generator: torch.Generator | None = None,
+    counts: Tensor | None = None,
 ) -> NoisyBatch:
     """Corrupt one demonstration's pose at B times and return the training targets.
 
@@ -344,6 +348,8 @@ def corrupt(
         t: [B] diffusion times, > 0.
         config: diffusion settings (defaults from DESIGN.md).
         generator: torch.Generator; the same seed gives the same batch.
+        counts: [M] precomputed :func:`contact_counts` of this demo (they depend only on X₀ and the
+            clouds, so a trainer may compute them once per demonstration); None computes them.
 
     Returns:
         A :class:`NoisyBatch`.
@@ -354,7 +360,11 @@ def corrupt(
     cfg = config or DiffusionConfig()
     se3.check_pose(X_WG0, name="X_WG0")
     t = _check_times(t, X_WG0)
-    counts = contact_counts(X_WG0, scene_xyz_W, grasp_xyz_G, cfg.contact_radius)
+    if counts is None:
+        counts = contact_counts(X_WG0, scene_xyz_W, grasp_xyz_G, cfg.contact_radius)
+    else:
+        _check_cloud(scene_xyz_W, "scene_xyz_W")
+    _check_cloud(grasp_xyz_G, "grasp_xyz_G")
     grasp = grasp_xyz_G.to(X_WG0)
     idx, x_ref, in_contact = sample_reference_points(counts, grasp, t.shape[0], generator)
     dR, dx = draw_noise(t, cfg.kernel, generator)

@@ -266,6 +266,11 @@ def test_corrupt_batch_shapes_seeding_and_loss() -> None:
     assert a.X.shape == (20, 4, 4) and a.s_omega.shape == (20, 3) and a.s_v.shape == (20, 3)
     assert a.X.dtype == torch.float32 and a.s_v.dtype == torch.float32
     assert torch.equal(a.X, b.X) and torch.equal(a.s_v, b.s_v) and torch.equal(a.s_omega, b.s_omega)
+    counts = dif.contact_counts(X0, scene, grasp, dif.DiffusionConfig().contact_radius)
+    c = dif.corrupt(X0, scene, grasp, t, generator=torch.Generator().manual_seed(9), counts=counts)
+    assert torch.equal(a.X, c.X) and torch.equal(a.ref_index, c.ref_index)
+    with pytest.raises(ValueError, match="counts must have shape"):
+        dif.corrupt(X0, scene, grasp, t, counts=counts[:5])
     se3.check_pose(a.X)
     assert torch.allclose(a.loss_weight, t.sqrt()) and torch.equal(a.t, t)
     # the noise grows with t: translation error scales like 0.15 √t
