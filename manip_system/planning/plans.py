@@ -92,6 +92,10 @@ class Plan:
     info: dict = field(default_factory=dict)
     uid: int = field(default_factory=lambda: next(_PLAN_UIDS))
 
+    def __deepcopy__(self, memo) -> Plan:
+        # Plans are read-only; Drake copies abstract values (ports, state) often, so share them.
+        return self
+
     @property
     def q_start(self) -> np.ndarray:
         return self.segments[0].path.sample(0.0)[0]
