@@ -16,7 +16,13 @@ Numerics (all evaluated in float64 internally, then cast to the caller's dtype):
 - ``ε > 1``: the series above, rearranged as a cosine sum ``Σ_m c_m cos(mω)`` (no 0/0 at ω = 0),
   with l <= 12 (dropped terms below e^{−156}).
 
-At ε = 1 both forms agree to about 1e-15 (tested).
+At ε = 1 both forms agree to about 1e-15 (tested to 1e-10 for ε in {0.2, 0.5, 1}).
+
+Sampling is by inverse CDF: the angle density on TABLE_POINTS equally spaced angles over
+[0, min(π, 13·√(2ε))], integrated by the trapezoid rule (CDF error ~1e-6) and inverted by linear
+interpolation. Tables are cached per scalar ε (LRU, 64 entries); when every draw has its own ε the
+tables of the distinct values are built in chunks (a fraction of a millisecond per value on a
+2-core CPU), so thousands of distinct ε per call are possible but slow.
 """
 
 from __future__ import annotations
