@@ -167,9 +167,7 @@ def test_mass_properties_match_closed_forms():
     pts = m.handle_centreline()
     arc = np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()
     v_expected = (
-        np.pi * (r**2 - (r - w) ** 2) * h
-        + np.pi * (r - w) ** 2 * tb
-        + np.pi * m.handle_bar**2 * arc
+        np.pi * (r**2 - (r - w) ** 2) * (h - tb) + np.pi * r**2 * tb + np.pi * m.handle_bar**2 * arc
     )
     v_unit = sum(e.get_mass() for e in m.mass_elements())  # unit density: mass = volume
     assert v_unit == pytest.approx(v_expected, rel=0.03)

@@ -1,4 +1,4 @@
-"""Procedural mugs: a thin cylindrical wall of box segments, a bottom disc and an open handle.
+"""Procedural mugs: a bottom disc, a thin wall of box segments standing on it, an open handle.
 
 Object frame O: origin at the centre of the bottom face, +z up the mug's axis, the handle on +x.
 The handle's centreline is half a superellipse in O's xz plane,
@@ -137,27 +137,24 @@ class Mug(ProceduralObject):
         return np.stack([x, np.zeros_like(x), z], axis=1)
 
     # -- geometry -----------------------------------------------------------------------------
-    def _wall_box(self) -> tuple[float, float, float, float]:
+    def parts(self) -> list[Part]:
+        """Bottom disc, wall segments standing on it and handle capsules, posed in O.
+
+        Only the disc reaches the bottom face, so a mug resting on a table has one contact patch.
+        """
         n = self.wall_segments
         r_mid = self.radius - self.wall / 2
         # Tangential width so that neighbouring boxes meet at the wall's mid-surface.
         width = 2 * r_mid * np.tan(np.pi / n)
-        return width, self.wall, self.height, r_mid
-
-    def parts(self) -> list[Part]:
-        """Wall segments, bottom disc and handle capsules, posed in O."""
-        width, thick, h, r_mid = self._wall_box()
-        parts = []
-        for k in range(self.wall_segments):
-            phi = 2 * np.pi * k / self.wall_segments
-            X = pose((r_mid * np.cos(phi), r_mid * np.sin(phi), h / 2), (0.0, 0.0, phi))
-            parts.append(Part(f"wall_{k}", "box", (thick, width, h), X, self.rgba))
-        r_in = self.radius - self.wall
-        parts.append(
-            Part(
-                "bottom", "cylinder", (r_in, self.bottom), pose((0, 0, self.bottom / 2)), self.rgba
+        h = self.height - self.bottom
+        disc = pose((0, 0, self.bottom / 2))
+        parts = [Part("bottom", "cylinder", (self.radius, self.bottom), disc, self.rgba)]
+        for k in range(n):
+            phi = 2 * np.pi * k / n
+            c = (r_mid * np.cos(phi), r_mid * np.sin(phi), self.bottom + h / 2)
+            parts.append(
+                Part(f"wall_{k}", "box", (self.wall, width, h), pose(c, (0, 0, phi)), self.rgba)
             )
-        )
         pts = self.handle_centreline()
         for k in range(len(pts) - 1):
             X, length = segment_pose(pts[k], pts[k + 1])

@@ -59,16 +59,20 @@ class Tray(ProceduralObject):
             )
 
     def parts(self) -> list[Part]:
-        """Plate (inside the rim) and four rim walls, posed in O (no overlaps)."""
+        """Full-size plate and four rim walls standing on it, posed in O (no overlaps).
+
+        Only the plate reaches the bottom face, so a tray on a table has one contact patch.
+        """
         L, W, t, r = self.length, self.width, self.plate_thickness, self.rim_thickness
-        h = t + self.rim_height
+        h = self.rim_height
+        z = t + h / 2
         c = self.rgba
         return [
-            Part("plate", "box", (L - 2 * r, W - 2 * r, t), pose((0, 0, t / 2)), c),
-            Part("rim_px", "box", (r, W, h), pose((L / 2 - r / 2, 0, h / 2)), c),
-            Part("rim_nx", "box", (r, W, h), pose((-L / 2 + r / 2, 0, h / 2)), c),
-            Part("rim_py", "box", (L - 2 * r, r, h), pose((0, W / 2 - r / 2, h / 2)), c),
-            Part("rim_ny", "box", (L - 2 * r, r, h), pose((0, -W / 2 + r / 2, h / 2)), c),
+            Part("plate", "box", (L, W, t), pose((0, 0, t / 2)), c),
+            Part("rim_px", "box", (r, W, h), pose((L / 2 - r / 2, 0, z)), c),
+            Part("rim_nx", "box", (r, W, h), pose((-L / 2 + r / 2, 0, z)), c),
+            Part("rim_py", "box", (L - 2 * r, r, h), pose((0, W / 2 - r / 2, z)), c),
+            Part("rim_ny", "box", (L - 2 * r, r, h), pose((0, -W / 2 + r / 2, z)), c),
         ]
 
     def mass_elements(self) -> list[SpatialInertia]:
