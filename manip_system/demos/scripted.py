@@ -22,7 +22,7 @@ from manip_system.planning.plans import Plan
 from manip_system.sim.conversions import drake_to_cloud
 from manip_system.sim.runner import StationRunner
 from manip_system.sim.station import Station, build_station
-from manip_system.sim.tasks import TASK_OBJECTS, sample_task_scenario
+from manip_system.sim.tasks import GRASP_OPENING, TASK_OBJECTS, sample_task_scenario
 
 #: Lift height of scripted picks [m] and the hold after it [s].
 LIFT_HEIGHT = 0.15
@@ -167,7 +167,7 @@ def run_scripted_episode(
     runner = StationRunner(station)
     if record and meshcat:
         meshcat.StartRecording()
-    config = PlannerConfig(lift_height=LIFT_HEIGHT)
+    config = PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task])
     planner = Planner(
         CollisionModel(runner.diagram, station.plant, station.scene_graph,
                        iiwa=station.robot.iiwa, wsg=station.robot.wsg, config=config)

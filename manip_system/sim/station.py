@@ -64,6 +64,9 @@ from manip_system.sim.scenario import CameraSpec, ObjectSpec, Scenario
 
 #: Joint-space PID gains of the iiwa's inverse-dynamics position controller.
 IIWA_KP, IIWA_KI, IIWA_KD = 100.0, 1.0, 20.0
+#: WSG finger position gains [N/m, N·s/m]: stiff enough that closing on a 5 mm mug wall squeezes it
+#: with about 10 N (Drake's default 200 N/m gives 1 N there).
+WSG_KP, WSG_KD = 2000.0, 20.0
 #: Scenario families that are clutter kinds of ``objects.ClutterItem``.
 CLUTTER_KINDS = ("box", "can", "sphere")
 
@@ -264,7 +267,9 @@ def build_station(scenario: Scenario, *, meshcat: Meshcat | None = None, cameras
     builder.ExportOutput(plant.get_state_output_port(robot.iiwa), "iiwa.state_estimated")
 
     # WSG: Drake's position controller with a force limit.
-    wsg_ctrl = builder.AddNamedSystem("wsg.controller", SchunkWsgPositionController())
+    wsg_ctrl = builder.AddNamedSystem(
+        "wsg.controller", SchunkWsgPositionController(kp_command=WSG_KP, kd_command=WSG_KD)
+    )
     wsg_state = builder.AddNamedSystem("wsg.state_converter", MakeMultibodyStateToWsgStateSystem())
     builder.Connect(plant.get_state_output_port(robot.wsg), wsg_state.get_input_port())
     builder.Connect(plant.get_state_output_port(robot.wsg), wsg_ctrl.get_state_input_port())

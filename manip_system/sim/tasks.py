@@ -26,6 +26,8 @@ SPLITS = ("default", "unseen_instances", "unseen_poses", "unseen_clutter", "all_
 TASKS = ("mug_on_hanger", "bottle_on_tray")
 #: The grasped object and the fixed target of each task (names in the task's scenario).
 TASK_OBJECTS = {"mug_on_hanger": ("mug", "hanger"), "bottle_on_tray": ("bottle", "tray")}
+#: WSG opening before a grasp [m]: a rim grasp keeps the inner finger clear of the mug's far wall.
+GRASP_OPENING = {"mug_on_hanger": 0.07, "bottle_on_tray": 0.09}
 #: Distractor kinds in demonstrations, and the kinds only the unseen-clutter split uses.
 SEEN_CLUTTER = ("box", "can")
 UNSEEN_CLUTTER = ("sphere",)
