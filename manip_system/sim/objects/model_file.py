@@ -1,4 +1,4 @@
-"""Objects given as model files: any SDF/URDF (or MJCF/DMD) Drake parses, or a mesh (.obj etc.).
+"""Objects given as model files: any SDF/URDF (or MJCF/DMD) Drake parses, or a mesh (.obj, .gltf, .vtk).
 
 A mesh becomes a one-link SDF whose frame O is the mesh's own frame, with visual and collision
 geometry from the mesh and mass properties from its closed volume (uniform density).
@@ -20,7 +20,7 @@ from manip_system.sim.objects._geometry import ContactSpec
 from manip_system.sim.objects._params import coerce_rgba
 
 MODEL_SUFFIXES = (".sdf", ".urdf", ".xml", ".dmd.yaml")
-MESH_SUFFIXES = (".obj", ".gltf", ".glb", ".vtk", ".stl")
+MESH_SUFFIXES = (".obj", ".gltf", ".glb", ".vtk")
 #: Density used for a mesh when no mass is given [kg/m³].
 DEFAULT_MESH_DENSITY = 500.0
 
