@@ -160,7 +160,9 @@ class NormalizedSiLU(nn.Module):
 def gate(x: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
     """SiLU on scalars, sigmoid gates on l = 1, 2: ``x [N, C, 9]``, ``gates [N, C, 2]``."""
     g = torch.sigmoid(gates) * _SIGMOID_NORM
-    return torch.cat([normalized_silu(x[..., :1]), x[..., 1:4] * g[..., :1], x[..., 4:] * g[..., 1:]], dim=-1)
+    return torch.cat(
+        [normalized_silu(x[..., :1]), x[..., 1:4] * g[..., :1], x[..., 4:] * g[..., 1:]], dim=-1
+    )
 
 
 @dataclass
@@ -185,12 +187,19 @@ class EdgeFeatures:
 
 
 def edge_features(
-    p_dst: torch.Tensor, p_src: torch.Tensor, i: torch.Tensor, j: torch.Tensor, r: float, basis: RadialBasis
+    p_dst: torch.Tensor,
+    p_src: torch.Tensor,
+    i: torch.Tensor,
+    j: torch.Tensor,
+    r: float,
+    basis: RadialBasis,
 ) -> EdgeFeatures:
     """Geometry of the edges ``(i, j)`` between ``p_dst [N_i, 3]`` and ``p_src [N_j, 3]`` at radius r."""
     u = (p_dst[i] - p_src[j]) / r
     norm = torch.sqrt((u * u).sum(dim=1))
-    return EdgeFeatures(i, j, spherical_harmonics9(u), basis(norm), soft_cutoff(norm), p_dst.shape[0])
+    return EdgeFeatures(
+        i, j, spherical_harmonics9(u), basis(norm), soft_cutoff(norm), p_dst.shape[0]
+    )
 
 
 def _paths(l_in_max: int) -> list[tuple[int, int, int]]:
@@ -250,10 +259,15 @@ class PointConv(nn.Module):
         self.k_in, self.n_cols, self.n_paths, self.c_mid = k_in, len(cols), len(paths), c_mid
         self.pre = EquivariantLinear(c_in, c_mid)
         self.radial = nn.Sequential(
-            nn.Linear(n_radial, radial_hidden), NormalizedSiLU(), nn.Linear(radial_hidden, c_mid * len(paths))
+            nn.Linear(n_radial, radial_hidden),
+            NormalizedSiLU(),
+            nn.Linear(radial_hidden, c_mid * len(paths)),
         )
         self.post = nn.ParameterList(
-            [nn.Parameter(torch.randn(c_mid * n, c_out) / math.sqrt(c_mid * n)) for n in self.n_paths_l]
+            [
+                nn.Parameter(torch.randn(c_mid * n, c_out) / math.sqrt(c_mid * n))
+                for n in self.n_paths_l
+            ]
         )
         self.post_bias = nn.Parameter(torch.zeros(c_out))
         self.post_gate = nn.Linear(c_mid * self.n_paths_l[0], 2 * c_out)
@@ -275,7 +289,9 @@ class PointConv(nn.Module):
         w = torch.cat(  # one weight per (channel, path), repeated over the 2l+1 components
             [
                 w[..., :n0],
-                w[..., n0 : n0 + n1, None].expand(E, self.c_mid, n1, 3).reshape(E, self.c_mid, 3 * n1),
+                w[..., n0 : n0 + n1, None]
+                .expand(E, self.c_mid, n1, 3)
+                .reshape(E, self.c_mid, 3 * n1),
                 w[..., n0 + n1 :, None].expand(E, self.c_mid, n2, 5).reshape(E, self.c_mid, 5 * n2),
             ],
             dim=-1,
@@ -326,7 +342,9 @@ class SceneGraph:
     mid: tuple[torch.Tensor, torch.Tensor]
     up: list[tuple[torch.Tensor, torch.Tensor]]
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> SceneGraph:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> SceneGraph:
         """Move to ``device`` and cast positions and colours to ``dtype``."""
 
         def e(pair: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -345,7 +363,10 @@ class SceneGraph:
 
 @torch.no_grad()
 def build_scene_graph(
-    xyz: torch.Tensor, rgb: torch.Tensor, scale_points: tuple[int, ...], conv_radii: tuple[float, ...]
+    xyz: torch.Tensor,
+    rgb: torch.Tensor,
+    scale_points: tuple[int, ...],
+    conv_radii: tuple[float, ...],
 ) -> SceneGraph:
     """Sample the nested node sets and build the radius graphs of the encoder.
 
@@ -389,7 +410,12 @@ class SceneEncoder(nn.Module):
     """
 
     def __init__(
-        self, channels: int, conv_radii: tuple[float, ...], n_radial: int, radial_hidden: int, avg_neighbors: float
+        self,
+        channels: int,
+        conv_radii: tuple[float, ...],
+        n_radial: int,
+        radial_hidden: int,
+        avg_neighbors: float,
     ) -> None:
         super().__init__()
         C = channels
@@ -398,7 +424,8 @@ class SceneEncoder(nn.Module):
         self.basis = RadialBasis(n_radial)
         args = (n_radial, radial_hidden, avg_neighbors)
         self.down = nn.ModuleList(
-            [PointConv(4, 0, C, C, 4, *args)] + [PointConv(C, 2, C, C, C, *args) for _ in range(L - 1)]
+            [PointConv(4, 0, C, C, 4, *args)]
+            + [PointConv(C, 2, C, C, C, *args) for _ in range(L - 1)]
         )
         self.mid = PointConv(C, 2, C, C, C, *args)
         self.up = nn.ModuleList([PointConv(C, 2, C, C, C, *args) for _ in range(L - 1)])

@@ -20,7 +20,10 @@ from manip_system.learning.pointcloud import PointCloud
 
 
 def random_pose(
-    n: int, translation: float, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float64
+    n: int,
+    translation: float,
+    generator: torch.Generator | None = None,
+    dtype: torch.dtype = torch.float64,
 ) -> torch.Tensor:
     """``[n, 4, 4]`` poses: Haar-uniform rotations, translations uniform in ``[-translation, translation]³``."""
     X = torch.eye(4, dtype=dtype).repeat(n, 1, 1)

@@ -42,28 +42,43 @@ from manip_system.learning.neighbors import farthest_point_sampling, radius
 def channel_gate(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
     """Scale every (channel, l) block of ``x [..., C, 9]`` by ``1 + g``, ``g [..., C, 3]`` (equivariant)."""
     g = 1.0 + g
-    return torch.cat([x[..., :1] * g[..., :1], x[..., 1:4] * g[..., 1:2], x[..., 4:] * g[..., 2:]], dim=-1)
+    return torch.cat(
+        [x[..., :1] * g[..., :1], x[..., 1:4] * g[..., 1:2], x[..., 4:] * g[..., 2:]], dim=-1
+    )
 
 
 @dataclass
 class SceneNodes:
-    """Per-scale node data the field needs (precomputed once per scene).
+    """The nodes of all scales, concatenated, with what the field needs (precomputed per scene).
 
     Attributes:
-        positions: per scale ``[N_s, 3]`` relative to the scene centroid.
-        features: per scale ``[N_s, C, 9]`` encoder descriptors.
-        keys: per scale ``[N_s]`` attention logits.
-        geo: per scale ``[N_s, n_geo]`` scalars of the geometry term.
+        positions: ``[N, 3]`` relative to the scene centroid (scale 1 first, then 2, ...).
+        features: ``[N, C_out, 9]`` encoder descriptors already mixed by their scale's linear map
+            (the mix commutes with the neighbour sum, so it is applied once per node).
+        keys: ``[N]`` attention logits.
+        geo: ``[N, n_geo]`` scalars of the geometry term.
+        scale: ``[N]`` int64 scale index of every node.
+        radius: ``[N]`` field radius of every node's scale, metres.
     """
 
-    positions: list[torch.Tensor]
-    features: list[torch.Tensor]
-    keys: list[torch.Tensor]
-    geo: list[torch.Tensor]
+    positions: torch.Tensor
+    features: torch.Tensor
+    keys: torch.Tensor
+    geo: torch.Tensor
+    scale: torch.Tensor
+    radius: torch.Tensor
+
+    def scale_positions(self, s: int) -> torch.Tensor:
+        """``[N_s, 3]`` node positions of scale s."""
+        return self.positions[self.scale == s]
 
 
 class SceneField(nn.Module):
     """Time-conditioned equivariant descriptors of the scene at arbitrary query points.
+
+    All scales are handled in one pass: every node carries its scale's radius; node terms are
+    mixed per scale before the sum (at encoding time), geometry terms are summed per scale and
+    mixed after.
 
     Args:
         channels: encoder channels C.
@@ -91,22 +106,34 @@ class SceneField(nn.Module):
         self.basis = RadialBasis(n_radial)
         self.key = nn.ModuleList([nn.Linear(channels, 1) for _ in range(S)])
         self.geo = nn.ModuleList([nn.Linear(channels, n_geo) for _ in range(S)])
-        self.rad_att = nn.ModuleList([nn.Linear(n_radial, 1, bias=False) for _ in range(S)])
-        self.rad_geo = nn.ModuleList([nn.Linear(n_radial, n_geo, bias=False) for _ in range(S)])
+        self.rad_att = nn.Parameter(torch.randn(S, n_radial) / math.sqrt(n_radial))
+        self.rad_geo = nn.Parameter(torch.randn(n_radial, S * n_geo) / math.sqrt(n_radial))
         self.time_att = nn.Linear(time_dim, S)
-        self.mix = EquivariantLinear(S * (channels + n_geo), out_channels)
+        self.node_mix = nn.ModuleList(
+            [EquivariantLinear(channels, out_channels, bias=False) for _ in range(S)]
+        )
+        self.geo_mix = EquivariantLinear(S * n_geo, out_channels)
         self.time_gate = nn.Linear(time_dim, 3 * out_channels)
         self.norm = 1.0 / math.sqrt(float(avg_neighbors))
-        self.out_channels = out_channels
+        self.out_channels, self.n_geo, self.n_scales = out_channels, n_geo, S
         init_linear(self)
 
     def precompute(self, positions: list[torch.Tensor], features: list[torch.Tensor]) -> SceneNodes:
-        """Attach attention keys and geometry scalars to the nodes of every scale."""
-        if len(features) != len(self.radii):
-            raise ValueError(f"field has {len(self.radii)} scales, got {len(features)} feature sets")
-        keys = [k(h[..., 0]).squeeze(-1) for k, h in zip(self.key, features)]
-        geo = [g(h[..., 0]) for g, h in zip(self.geo, features)]
-        return SceneNodes(list(positions), list(features), keys, geo)
+        """Concatenate the scales and attach attention keys and geometry scalars to their nodes."""
+        if len(features) != self.n_scales or len(positions) != self.n_scales:
+            raise ValueError(f"field has {self.n_scales} scales, got {len(features)} feature sets")
+        keys = torch.cat([k(h[..., 0]).squeeze(-1) for k, h in zip(self.key, features)])
+        geo = torch.cat([g(h[..., 0]) for g, h in zip(self.geo, features)])
+        p = positions[0]
+        scale = torch.cat(
+            [
+                torch.full((x.shape[0],), s, dtype=torch.long, device=p.device)
+                for s, x in enumerate(positions)
+            ]
+        )
+        radii = torch.tensor(self.radii, dtype=p.dtype, device=p.device)[scale]
+        mixed = torch.cat([m(h) for m, h in zip(self.node_mix, features)])
+        return SceneNodes(torch.cat(positions), mixed, keys, geo, scale, radii)
 
     def forward(
         self, y: torch.Tensor, batch: torch.Tensor, temb: torch.Tensor, nodes: SceneNodes
@@ -122,24 +149,24 @@ class SceneField(nn.Module):
         Returns:
             ``[Q, out_channels, 9]`` descriptors in the world frame's orientation.
         """
-        Q = y.shape[0]
-        t_att = self.time_att(temb)  # [B, S]
-        parts = []
-        for s, r in enumerate(self.radii):
-            p, h = nodes.positions[s], nodes.features[s]
-            i, j = radius(y, p, r)
-            u = (y[i] - p[j]) / r
-            norm = torch.sqrt((u * u).sum(dim=1))
-            rbf, cut = self.basis(norm), soft_cutoff(norm)
-            att = torch.sigmoid(
-                nodes.keys[s][j] + self.rad_att[s](rbf).squeeze(-1) + t_att[batch[i], s]
-            ) * cut
-            node_msg = torch.index_select(h, 0, j) * att[:, None, None]
-            g = torch.index_select(nodes.geo[s], 0, j) * self.rad_geo[s](rbf) * cut[:, None]
-            geo_msg = g[:, :, None] * spherical_harmonics9(u)[:, None, :]
-            msg = torch.cat([node_msg, geo_msg], dim=1)
-            parts.append(msg.new_zeros((Q,) + msg.shape[1:]).index_add_(0, i, msg))
-        x = self.mix(torch.cat(parts, dim=1) * self.norm)
+        Q, S, G = y.shape[0], self.n_scales, self.n_geo
+        i, j = radius(y, nodes.positions, nodes.radius)
+        s = nodes.scale[j]
+        u = (y[i] - nodes.positions[j]) / nodes.radius[j, None]
+        norm = torch.sqrt((u * u).sum(dim=1))
+        rbf, cut = self.basis(norm), soft_cutoff(norm)
+        t_att = self.time_att(temb).reshape(-1)  # [B * S]
+        logit = nodes.keys[j] + (rbf * self.rad_att[s]).sum(-1) + t_att[batch[i] * S + s]
+        att = torch.sigmoid(logit) * cut
+        rho = torch.gather(
+            (rbf @ self.rad_geo).view(-1, S, G), 1, s[:, None, None].expand(-1, 1, G)
+        )
+        g = torch.index_select(nodes.geo, 0, j) * rho[:, 0] * cut[:, None]
+        node_msg = torch.index_select(nodes.features, 0, j) * att[:, None, None]
+        x = node_msg.new_zeros((Q,) + node_msg.shape[1:]).index_add_(0, i, node_msg)
+        geo_msg = g[:, :, None] * spherical_harmonics9(u)[:, None, :]
+        geo = geo_msg.new_zeros((Q * S, G, 9)).index_add_(0, i * S + s, geo_msg)
+        x = (x + self.geo_mix(geo.view(Q, S * G, 9))) * self.norm
         g = self.time_gate(temb).view(-1, self.out_channels, 3)[batch]
         return channel_gate(x, g)
 

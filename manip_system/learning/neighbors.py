@@ -71,16 +71,16 @@ def farthest_point_sampling(
 def radius(
     query: torch.Tensor,
     source: torch.Tensor,
-    r: float,
+    r: float | torch.Tensor,
     *,
     max_num_neighbors: int | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """All pairs ``(i, j)`` with ``|query[i] - source[j]| < r``.
+    """All pairs ``(i, j)`` with ``|query[i] - source[j]| < r`` (or ``< r[j]``).
 
     Args:
         query: ``[Q, 3]`` positions.
         source: ``[S, 3]`` positions.
-        r: radius in metres (> 0).
+        r: radius in metres (> 0), or one radius per source point ``[S]``.
         max_num_neighbors: keep at most this many nearest sources per query (None: all).
 
     Returns:
@@ -88,7 +88,11 @@ def radius(
     """
     _check_xyz("query", query)
     _check_xyz("source", source)
-    if not r > 0:
+    if isinstance(r, torch.Tensor):
+        if tuple(r.shape) != (source.shape[0],) or not bool((r > 0).all()):
+            raise ValueError(f"radius: per-source r must be [{source.shape[0]}] and > 0")
+        r = r.detach().to(query.dtype)
+    elif not r > 0:
         raise ValueError(f"radius: r must be > 0, got {r}")
     dev = query.device
     if query.shape[0] == 0 or source.shape[0] == 0:
@@ -156,7 +160,9 @@ def voxel_downsample(
     if not voxel_size > 0:
         raise ValueError(f"voxel_downsample: voxel_size must be > 0, got {voxel_size}")
     if rgb is not None and rgb.shape != xyz.shape:
-        raise ValueError(f"voxel_downsample: rgb must be {tuple(xyz.shape)}, got {tuple(rgb.shape)}")
+        raise ValueError(
+            f"voxel_downsample: rgb must be {tuple(xyz.shape)}, got {tuple(rgb.shape)}"
+        )
     if xyz.shape[0] == 0:
         return xyz, rgb
     key = torch.floor(xyz.detach() / voxel_size).to(torch.long)

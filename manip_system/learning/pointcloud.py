@@ -74,9 +74,13 @@ class PointCloud:
     def device(self) -> torch.device:
         return self.xyz.device
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> PointCloud:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> PointCloud:
         """Return the cloud on ``device`` with floating dtype ``dtype`` (unchanged where None)."""
-        return PointCloud(self.xyz.to(device=device, dtype=dtype), self.rgb.to(device=device, dtype=dtype))
+        return PointCloud(
+            self.xyz.to(device=device, dtype=dtype), self.rgb.to(device=device, dtype=dtype)
+        )
 
     def transformed(self, X_AF: torch.Tensor) -> PointCloud:
         """Return the cloud re-expressed in frame A given the pose ``X_AF`` ``[4, 4]`` of its frame F."""
@@ -122,5 +126,7 @@ class PointCloud:
     def to_numpy(self, frame: str = "W") -> core_types.PointCloud:
         """Return a float64 :class:`manip_system.core.types.PointCloud` in ``frame``."""
         return core_types.PointCloud(
-            self.xyz.detach().cpu().double().numpy(), self.rgb.detach().cpu().double().numpy(), frame
+            self.xyz.detach().cpu().double().numpy(),
+            self.rgb.detach().cpu().double().numpy(),
+            frame,
         )

@@ -105,8 +105,17 @@ class ScoreModelConfig:
     u_scale: float = 0.57
 
     def __post_init__(self) -> None:
-        for name in ("channels", "descriptor_channels", "grasp_channels", "head_channels", "grasp_points",
-                     "n_radial", "radial_hidden", "n_geo", "time_dim"):
+        for name in (
+            "channels",
+            "descriptor_channels",
+            "grasp_channels",
+            "head_channels",
+            "grasp_points",
+            "n_radial",
+            "radial_hidden",
+            "n_geo",
+            "time_dim",
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"ScoreModelConfig.{name} must be an integer >= 1, got {v!r}")
@@ -126,13 +135,22 @@ class ScoreModelConfig:
             object.__setattr__(self, name, tuple(float(x) for x in r))
         object.__setattr__(self, "scale_points", sp)
         if not (isinstance(self.avg_neighbors, (int, float)) and self.avg_neighbors > 0):
-            raise ValueError(f"ScoreModelConfig.avg_neighbors must be > 0, got {self.avg_neighbors!r}")
+            raise ValueError(
+                f"ScoreModelConfig.avg_neighbors must be > 0, got {self.avg_neighbors!r}"
+            )
         for name in ("v_scale", "u_scale"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or v <= 0
+            ):
                 raise ValueError(f"ScoreModelConfig.{name} must be a finite number > 0, got {v!r}")
         if not isinstance(self.time_scaling, bool):
-            raise ValueError(f"ScoreModelConfig.time_scaling must be true/false, got {self.time_scaling!r}")
+            raise ValueError(
+                f"ScoreModelConfig.time_scaling must be true/false, got {self.time_scaling!r}"
+            )
 
 
 @dataclass
@@ -169,7 +187,9 @@ class TimeEmbedding(nn.Module):
     def __init__(self, dim: int, n_freq: int = 8) -> None:
         super().__init__()
         self.freq = Constant(torch.logspace(-1.5, 0.5, n_freq, dtype=torch.float64))
-        self.mlp = nn.Sequential(nn.Linear(2 * n_freq + 1, dim), NormalizedSiLU(), nn.Linear(dim, dim))
+        self.mlp = nn.Sequential(
+            nn.Linear(2 * n_freq + 1, dim), NormalizedSiLU(), nn.Linear(dim, dim)
+        )
         init_linear(self)
 
     def forward(self, t: torch.Tensor) -> torch.Tensor:
@@ -186,7 +206,14 @@ class VectorHead(nn.Module):
     u from (1,1), (2,2); each with a learned ``K × K`` channel weight.
     """
 
-    PATHS = ((0, 1, 0), (1, 0, 0), (1, 2, 0), (2, 1, 0), (1, 1, 1), (2, 2, 1))  # (l_f, l_ψ, 0=v/1=u)
+    PATHS = (
+        (0, 1, 0),
+        (1, 0, 0),
+        (1, 2, 0),
+        (2, 1, 0),
+        (1, 1, 1),
+        (2, 2, 1),
+    )  # (l_f, l_ψ, 0=v/1=u)
 
     def __init__(self, c_f: int, c_psi: int, k: int) -> None:
         super().__init__()
@@ -194,7 +221,9 @@ class VectorHead(nn.Module):
         self.lin_psi = EquivariantLinear(c_psi, k)
         C = torch.zeros(len(self.PATHS), 9, 9, 6, dtype=torch.float64)
         for p, (a, b, o) in enumerate(self.PATHS):
-            C[p, L_SLICE[a], L_SLICE[b], 3 * o : 3 * o + 3] = o3.wigner_3j(a, b, 1, dtype=torch.float64) * math.sqrt(3)
+            C[p, L_SLICE[a], L_SLICE[b], 3 * o : 3 * o + 3] = o3.wigner_3j(
+                a, b, 1, dtype=torch.float64
+            ) * math.sqrt(3)
         self.cg = Constant(C)
         self.weight = nn.Parameter(torch.randn(len(self.PATHS), k, k) / k)
         self.k = k
@@ -203,7 +232,9 @@ class VectorHead(nn.Module):
         """``f [Q, c_f, 9]``, ``psi [Q, c_psi, 9]`` → ``(v [Q, 3], u [Q, 3])``, xyz components."""
         a = self.lin_f(f).reshape(f.shape[0], -1)  # [Q, K*9]
         b = self.lin_psi(psi).reshape(psi.shape[0], -1, 1)  # [Q, K*9, 1]
-        T = torch.einsum("pcd,pijo->cidjo", self.weight, self.cg.like(self.weight)).reshape(self.k * 9, -1)
+        T = torch.einsum("pcd,pijo->cidjo", self.weight, self.cg.like(self.weight)).reshape(
+            self.k * 9, -1
+        )
         out = ((a @ T).view(a.shape[0], self.k * 9, 6) * b).sum(1)
         return out[:, :3], out[:, 3:]
 
@@ -230,14 +261,27 @@ class ScoreModel(nn.Module):
             raise ValueError(f"config must be a ScoreModelConfig or None, got {type(cfg).__name__}")
         self._config = cfg
         self.time_embedding = TimeEmbedding(cfg.time_dim)
-        self.encoder = SceneEncoder(cfg.channels, cfg.conv_radii, cfg.n_radial, cfg.radial_hidden, cfg.avg_neighbors)
+        self.encoder = SceneEncoder(
+            cfg.channels, cfg.conv_radii, cfg.n_radial, cfg.radial_hidden, cfg.avg_neighbors
+        )
         self.scene_field = SceneField(
-            cfg.channels, cfg.descriptor_channels, cfg.field_radii, cfg.n_radial, cfg.n_geo,
-            cfg.time_dim, cfg.avg_neighbors,
+            cfg.channels,
+            cfg.descriptor_channels,
+            cfg.field_radii,
+            cfg.n_radial,
+            cfg.n_geo,
+            cfg.time_dim,
+            cfg.avg_neighbors,
         )
         self.grasp_field = GraspField(
-            cfg.grasp_channels, cfg.grasp_channels, cfg.grasp_points, cfg.grasp_radii, cfg.n_radial,
-            cfg.radial_hidden, cfg.time_dim, cfg.avg_neighbors,
+            cfg.grasp_channels,
+            cfg.grasp_channels,
+            cfg.grasp_points,
+            cfg.grasp_radii,
+            cfg.n_radial,
+            cfg.radial_hidden,
+            cfg.time_dim,
+            cfg.avg_neighbors,
         )
         self.head = VectorHead(cfg.grasp_channels, cfg.descriptor_channels, cfg.head_channels)
         self._grasp_cache: tuple[tuple, GraspEncoding, PointCloud] | None = None
@@ -261,7 +305,9 @@ class ScoreModel(nn.Module):
 
     def _cloud(self, cloud: PointCloud, name: str) -> PointCloud:
         if not isinstance(cloud, PointCloud):
-            raise ValueError(f"{name} must be a manip_system.learning.PointCloud, got {type(cloud).__name__}")
+            raise ValueError(
+                f"{name} must be a manip_system.learning.PointCloud, got {type(cloud).__name__}"
+            )
         return cloud.to(self.device, self.dtype)
 
     def prepare_scene(self, scene: PointCloud) -> SceneGraph:
@@ -296,14 +342,27 @@ class ScoreModel(nn.Module):
             return self.encode_grasp(grasp)
         # Without gradients (sampling), reuse the encoding of the same, unmodified cloud and weights.
         # The key holds the cloud itself (so its id is not reused) and the parameter versions.
-        key = (id(grasp), grasp.xyz._version, grasp.rgb._version, self.dtype, self.device,
-               sum(p._version for p in self.parameters()))
+        key = (
+            id(grasp),
+            grasp.xyz._version,
+            grasp.rgb._version,
+            self.dtype,
+            self.device,
+            sum(p._version for p in self.parameters()),
+        )
         if self._grasp_cache is None or self._grasp_cache[0] != key:
             self._grasp_cache = (key, self.encode_grasp(grasp), grasp)
         return self._grasp_cache[1]
 
-    def _check_inputs(self, X: torch.Tensor, t: torch.Tensor | float, encoding: SceneEncoding) -> tuple:
-        if not isinstance(X, torch.Tensor) or X.ndim != 3 or tuple(X.shape[1:]) != (4, 4) or X.shape[0] < 1:
+    def _check_inputs(
+        self, X: torch.Tensor, t: torch.Tensor | float, encoding: SceneEncoding
+    ) -> tuple:
+        if (
+            not isinstance(X, torch.Tensor)
+            or X.ndim != 3
+            or tuple(X.shape[1:]) != (4, 4)
+            or X.shape[0] < 1
+        ):
             shape = tuple(X.shape) if isinstance(X, torch.Tensor) else type(X).__name__
             raise ValueError(f"X must be a [B, 4, 4] tensor of poses X_WG with B >= 1, got {shape}")
         X = X.to(self.device, self.dtype)
@@ -316,7 +375,9 @@ class ScoreModel(nn.Module):
         if not bool(torch.isfinite(t).all()) or bool((t <= 0).any()):
             raise ValueError("t must be finite and > 0")
         if not isinstance(encoding, SceneEncoding):
-            raise ValueError(f"encoding must be a SceneEncoding from encode_scene, got {type(encoding).__name__}")
+            raise ValueError(
+                f"encoding must be a SceneEncoding from encode_scene, got {type(encoding).__name__}"
+            )
         if encoding.dtype != self.dtype or encoding.device != self.device:
             raise ValueError(
                 f"encoding is {encoding.dtype} on {encoding.device} but the model is {self.dtype} on "
