@@ -306,6 +306,10 @@ class Planner:
                 cloud = self.obstacle_cloud(cloud_xyz_W, q0)
             X = place_key_poses(X_WG, cfg)
             w = cfg.grasp_width_open
+            hit = self._gripper_hits_cloud(X["place"], cloud, w)
+            if hit is not None:
+                return Rejection(RejectReason.COLLISION, "place",
+                                 f"gripper at the place pose hits the scene cloud ({hit})")
             place = self._ik("place", X["place"], q0, cloud, width=w, check_held=False)
             if isinstance(place, Rejection):
                 return place
