@@ -178,8 +178,9 @@ def _quat_log(q: Tensor) -> Tensor:
     small = n2 < (0.5 * _SMALL_ANGLE) ** 2
     n = torch.sqrt(torch.where(small, torch.ones_like(n2), n2))
     # 2·atan2(n, w)/n; for small n with w ≈ 1: 2/w · (1 − n²/(3w²) + n⁴/(5w⁴) − n⁶/(7w⁶))
-    r2 = n2 / (w * w)
-    taylor = 2 / w * (1 - r2 * (1 / 3 - r2 * (1 / 5 - r2 * (1 / 7 - r2 / 9))))
+    ws = torch.where(small, w, torch.ones_like(w))  # w ≈ 1 on the small branch; never 0 there
+    r2 = n2 / (ws * ws)
+    taylor = 2 / ws * (1 - r2 * (1 / 3 - r2 * (1 / 5 - r2 * (1 / 7 - r2 / 9))))
     factor = torch.where(small, taylor, 2 * torch.atan2(n, w) / n)
     return factor[..., None] * v
 

@@ -204,3 +204,18 @@ def test_validators_reject_bad_input() -> None:
         se3.check_pose(torch.eye(3))
     # float32 tolerance accepts float32 rounding
     se3.check_pose(se3.se3_exp(torch.randn(100, 6, generator=torch.Generator().manual_seed(0))))
+
+
+def test_log_gradients_are_finite_at_zero_and_pi() -> None:
+    for angle in (0.0, 1e-8, 1.0, math.pi - 1e-9, math.pi):
+        R = se3.so3_exp(torch.tensor([0.0, angle, 0.0], dtype=torch.float64)).requires_grad_(True)
+        X = se3.make_pose(R, torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64))
+        se3.se3_log(X).sum().backward()
+        assert R.grad is not None and bool(torch.isfinite(R.grad).all()), angle
+    for dtype in DTYPES:  # exactly π (quaternion w = 0) and exactly the identity
+        for diag in ((1.0, -1.0, -1.0), (1.0, 1.0, 1.0)):
+            R = torch.diag(torch.tensor(diag, dtype=dtype)).requires_grad_(True)
+            w = se3.so3_log(R)
+            assert abs(float(w.detach().norm()) - (math.pi if diag[1] < 0 else 0.0)) < 1e-6
+            w.sum().backward()
+            assert bool(torch.isfinite(R.grad).all()), (dtype, diag)
