@@ -1,7 +1,8 @@
 """Benchmark of the score model (``manip-system bench model --json``).
 
 On a synthetic 2k-point scene (a table with two objects, in W) and a 300-point gripper cloud (in G)
-it times, as medians over repeats on the current machine:
+it times, as medians over repeats on the current machine (``min_times_s``: the fastest repeat,
+a better guide on a machine shared with other jobs):
 
 - ``prepare_scene``: farthest-point sampling and radius graphs (no learned parts);
 - ``encode_scene``: the whole per-observation encoding, graph included;
@@ -72,7 +73,8 @@ def synthetic_gripper(n: int = 300, seed: int = 1) -> PointCloud:
     return PointCloud(xyz.float(), torch.full((n, 3), 0.3))
 
 
-def _median_time(fn: Callable[[], object], repeats: int, warmup: int) -> float:
+def _time(fn: Callable[[], object], repeats: int, warmup: int) -> tuple[float, float]:
+    """(median, minimum) wall time of ``fn`` over ``repeats`` calls after ``warmup`` calls."""
     for _ in range(warmup):
         fn()
     times = []
@@ -80,7 +82,7 @@ def _median_time(fn: Callable[[], object], repeats: int, warmup: int) -> float:
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return statistics.median(times), min(times)
 
 
 def run(
@@ -106,16 +108,22 @@ def run(
         enc = model.encode_scene(graph)
         genc = model.encode_grasp(grasp)
     times: dict[str, float] = {}
-    times["prepare_scene"] = _median_time(lambda: model.prepare_scene(scene), repeats, 2)
+    fastest: dict[str, float] = {}
+
+    def measure(name: str, fn: Callable[[], object], repeats: int, warmup: int) -> None:
+        times[name], fastest[name] = _time(fn, repeats, warmup)
+
+    measure("prepare_scene", lambda: model.prepare_scene(scene), repeats, 2)
     with torch.no_grad():
-        times["encode_scene"] = _median_time(lambda: model.encode_scene(scene), repeats, 2)
-        times["encode_scene_from_graph"] = _median_time(
-            lambda: model.encode_scene(graph), repeats, 2
-        )
-        times["encode_grasp"] = _median_time(lambda: model.encode_grasp(grasp), repeats, 2)
-        times["score_16"] = _median_time(lambda: model.score(X16, t16, enc, genc), 3 * repeats, 5)
-        times["score_16_with_grasp"] = _median_time(
-            lambda: model.score(X16, t16, enc, model.encode_grasp(grasp)), repeats, 2
+        measure("encode_scene", lambda: model.encode_scene(scene), repeats, 2)
+        measure("encode_scene_from_graph", lambda: model.encode_scene(graph), repeats, 2)
+        measure("encode_grasp", lambda: model.encode_grasp(grasp), repeats, 2)
+        measure("score_16", lambda: model.score(X16, t16, enc, genc), 3 * repeats, 5)
+        measure(
+            "score_16_with_grasp",
+            lambda: model.score(X16, t16, enc, model.encode_grasp(grasp)),
+            repeats,
+            2,
         )
     opt = torch.optim.Adam(model.parameters(), lr=3e-4)
 
@@ -128,10 +136,10 @@ def run(
         opt.zero_grad()
         loss.backward()
         opt.step()
-        return float(loss)
+        return float(loss.detach())
 
-    times["train_step_20"] = _median_time(lambda: train_step(False), repeats, 3)
-    times["train_step_20_with_graph"] = _median_time(lambda: train_step(True), repeats, 2)
+    measure("train_step_20", lambda: train_step(False), repeats, 3)
+    measure("train_step_20_with_graph", lambda: train_step(True), repeats, 2)
 
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "model.safetensors")
@@ -159,6 +167,7 @@ def run(
             "train_poses": 20,
         },
         "times_s": times,
+        "min_times_s": fastest,
         "targets_s": TARGETS_S,
         "meets_targets": {k: times[k] <= v for k, v in TARGETS_S.items()},
         "parameters": n_params,

@@ -62,23 +62,44 @@ class Constant:
         return self._cache[key]
 
 
-_PROBE: tuple[Constant, Constant] | None = None
+_WIGNER: tuple[Constant, Constant, Constant, Constant] | None = None
+
+
+def _wigner_constants() -> tuple[Constant, Constant, Constant, Constant]:
+    """The e3nn harmonics as forms: ``Y1(x) = A x`` and ``Y2(x)_m = xᵀ B_m x`` (exact, from samples)."""
+    global _WIGNER
+    if _WIGNER is None:
+        e = torch.eye(3, dtype=torch.float64)
+        pairs = torch.stack([e[a] + e[b] for a in range(3) for b in range(3)])
+        Y = spherical_harmonics9(torch.cat([e, pairs]))
+        A = Y[:3, 1:4].T  # columns Y1(e_a)
+        Y2e, Y2p = Y[:3, 4:], Y[3:, 4:].view(3, 3, 5)
+        B = (Y2p - Y2e[:, None] - Y2e[None, :]) / 2  # off-diagonal entries B[a, b, m]
+        B[range(3), range(3)] = Y2e
+        Bf = B.permute(2, 0, 1).reshape(5, 9)
+        _WIGNER = (
+            Constant(A),
+            Constant(torch.linalg.inv(A)),
+            Constant(Bf),
+            Constant(torch.linalg.pinv(Bf)),
+        )
+    return _WIGNER
 
 
 def wigner_d9(R: torch.Tensor) -> torch.Tensor:
-    """``D9(R) [..., 9, 9]`` = blockdiag(1, D¹, D²) for rotations ``R [..., 3, 3]``.
+    """``D9(R) [B, 9, 9]`` = blockdiag(1, D¹, D²) for rotations ``R [B, 3, 3]``.
 
-    Computed exactly (to rounding) from ``Y(R p) = D9(R) Y(p)`` at fixed probe points ``p``, which
-    is cheaper and better conditioned than going through Euler angles.
+    Closed form: ``D¹ = A R A⁻¹`` and ``D²`` from ``Rᵀ B_m R = Σ_n D²_mn B_n`` for the quadratic
+    forms of the l = 2 harmonics, so that ``Y(R x) = D9(R) Y(x)`` exactly (to rounding).
     """
-    global _PROBE
-    if _PROBE is None:
-        g = torch.Generator().manual_seed(0)
-        p = torch.randn(16, 3, generator=g, dtype=torch.float64)
-        _PROBE = (Constant(p), Constant(torch.linalg.pinv(spherical_harmonics9(p))))
-    p, pinv = (c.like(R) for c in _PROBE)
-    Y = spherical_harmonics9(p @ R.transpose(-1, -2))  # rows Y(R p_m) = D9 Y(p_m)
-    return (pinv @ Y).transpose(-1, -2)
+    A, A_inv, Bf, B_dual = (c.like(R) for c in _wigner_constants())
+    n = R.shape[0]
+    K = (R[:, :, None, :, None] * R[:, None, :, None, :]).reshape(n, 9, 9)  # R ⊗ R
+    D = R.new_zeros(n, 9, 9)
+    D[:, 0, 0] = 1.0
+    D[:, 1:4, 1:4] = A @ R @ A_inv
+    D[:, 4:, 4:] = Bf @ K @ B_dual
+    return D
 
 
 def soft_cutoff(u: torch.Tensor) -> torch.Tensor:

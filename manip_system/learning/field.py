@@ -162,10 +162,11 @@ class SceneField(nn.Module):
             (rbf @ self.rad_geo).view(-1, S, G), 1, s[:, None, None].expand(-1, 1, G)
         )
         g = torch.index_select(nodes.geo, 0, j) * rho[:, 0] * cut[:, None]
-        node_msg = torch.index_select(nodes.features, 0, j) * att[:, None, None]
-        x = node_msg.new_zeros((Q,) + node_msg.shape[1:]).index_add_(0, i, node_msg)
-        geo_msg = g[:, :, None] * spherical_harmonics9(u)[:, None, :]
-        geo = geo_msg.new_zeros((Q * S, G, 9)).index_add_(0, i * S + s, geo_msg)
+        E, C = j.shape[0], self.out_channels
+        node_msg = (torch.index_select(nodes.features, 0, j) * att[:, None, None]).view(E, C * 9)
+        x = node_msg.new_zeros(Q, C * 9).index_add_(0, i, node_msg).view(Q, C, 9)
+        geo_msg = (g[:, :, None] * spherical_harmonics9(u)[:, None, :]).view(E, G * 9)
+        geo = geo_msg.new_zeros(Q * S, G * 9).index_add_(0, i * S + s, geo_msg)
         x = (x + self.geo_mix(geo.view(Q, S * G, 9))) * self.norm
         g = self.time_gate(temb).view(-1, self.out_channels, 3)[batch]
         return channel_gate(x, g)

@@ -439,8 +439,11 @@ class ScoreModel(nn.Module):
         from safetensors import safe_open
         from safetensors.torch import load_file
 
-        with safe_open(str(path), framework="pt") as fh:
-            meta = fh.metadata() or {}
+        try:
+            with safe_open(str(path), framework="pt") as fh:
+                meta = fh.metadata() or {}
+        except Exception as e:  # safetensors raises its own error types
+            raise ValueError(f"{path}: not a readable safetensors file ({e})") from e
         if meta.get("format") != _FORMAT:
             raise ValueError(f"{path}: not a ScoreModel file (format {meta.get('format')!r})")
         cfg = load_dataclass(ScoreModelConfig, json.loads(meta["config"]))

@@ -265,8 +265,13 @@ def test_save_load_identical(tmp_path, trained, clouds, poses):
         b = loaded.score(*poses, loaded.encode_scene(clouds[0]), clouds[1])
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
     (tmp_path / "bad.safetensors").write_bytes(b"not a model")
-    with pytest.raises(Exception):
+    with pytest.raises(ValueError, match="not a readable safetensors file"):
         ScoreModel.load(tmp_path / "bad.safetensors")
+    from safetensors.torch import save_file
+
+    save_file({"w": torch.zeros(2)}, str(tmp_path / "other.safetensors"))
+    with pytest.raises(ValueError, match="not a ScoreModel file"):
+        ScoreModel.load(tmp_path / "other.safetensors")
 
 
 TINY = ScoreModelConfig(
