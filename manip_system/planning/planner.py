@@ -67,16 +67,26 @@ class Planner:
         self.config = model.config
         self.limits = limits or iiwa14_limits()
         self.ik = IkSolver(model)
-        c, r, names = model.gripper_spheres_G(self.config.grasp_width_open)
-        fingers = np.array([n != "body" for n in names])
-        palm = ~fingers
-        # Grasp corridor in G: between the finger spheres (x), from the palm spheres to past the tips (z).
-        half_x = float(np.min(np.abs(c[fingers, 0]) - r[fingers]))
-        z_lo = float(np.max(c[palm, 2] + r[palm]))
-        z_hi = float(np.max(c[fingers, 2] + r[fingers])) + 0.02
-        self.corridor_half = np.array([max(half_x, 1e-3), 0.06, 0.5 * (z_hi - z_lo)])
-        self.X_G_corridor = np.eye(4)
-        self.X_G_corridor[2, 3] = 0.5 * (z_hi + z_lo)
+        self._corridors: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def corridor(self, width: float) -> tuple[np.ndarray, np.ndarray]:
+        """The grasp corridor at finger separation ``width``: (``[4, 4]`` X_G-box, ``[3]`` half extents [m]).
+
+        It spans the space between the finger spheres (x_G), from the palm spheres to 2 cm past the
+        fingertips (z_G), and +-6 cm along y_G.
+        """
+        key = round(float(width), 6)
+        if key not in self._corridors:
+            c, r, names = self.model.gripper_spheres_G(width)
+            fingers = np.array([n != "body" for n in names])
+            palm = ~fingers
+            half_x = float(np.min(np.abs(c[fingers, 0]) - r[fingers]))
+            z_lo = float(np.max(c[palm, 2] + r[palm]))
+            z_hi = float(np.max(c[fingers, 2] + r[fingers])) + 0.02
+            X = np.eye(4)
+            X[2, 3] = 0.5 * (z_hi + z_lo)
+            self._corridors[key] = (X, np.array([max(half_x, 1e-3), 0.06, 0.5 * (z_hi - z_lo)]))
+        return self._corridors[key]
 
     # -- scene cloud ------------------------------------------------------------------------
     def obstacle_cloud(self, xyz_W: np.ndarray | None, q_current: np.ndarray) -> ObstacleCloud | None:
@@ -95,13 +105,14 @@ class Planner:
         drop |= self.model.robot_points_mask(cloud.xyz, q_current, pad=self.config.cloud_voxel)
         return _subset(cloud, ~drop)
 
-    def grasp_corridor_mask(self, xyz_W: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
-        """``[N]`` bool: points between the open fingers at gripper pose ``X_WG``."""
-        return points_in_box(xyz_W, X_WG @ self.X_G_corridor, self.corridor_half)
+    def grasp_corridor_mask(self, xyz_W: np.ndarray, X_WG: np.ndarray, width: float | None = None) -> np.ndarray:
+        """``[N]`` bool: points between the fingers (separation ``width``, default open) at pose ``X_WG``."""
+        X_GC, half = self.corridor(self.config.grasp_width_open if width is None else width)
+        return points_in_box(xyz_W, X_WG @ X_GC, half)
 
-    def object_cluster(self, cloud: ObstacleCloud, X_WG: np.ndarray) -> np.ndarray:
+    def object_cluster(self, cloud: ObstacleCloud, X_WG: np.ndarray, width: float | None = None) -> np.ndarray:
         """``[N]`` bool: the cloud points connected (within 1.5 voxels) to those in the grasp corridor."""
-        mask = self.grasp_corridor_mask(cloud.xyz, X_WG)
+        mask = self.grasp_corridor_mask(cloud.xyz, X_WG, width)
         if not mask.any() or cloud.tree is None:
             return mask
         frontier = np.flatnonzero(mask)
@@ -183,6 +194,7 @@ class Planner:
         cloud_xyz_W: np.ndarray | None = None,
         object_xyz_W: np.ndarray | None = None,
         cloud: ObstacleCloud | None = None,
+        opening: float | None = None,
     ) -> Plan | Rejection:
         """Plan transit, approach, grasp (close) and lift for the grasp pose ``X_WG``.
 
@@ -193,6 +205,8 @@ class Planner:
             object_xyz_W: ``[M, 3]`` the object's points, if segmented; default: the cluster grown from
                 the points in the grasp corridor.
             cloud: a prepared :meth:`obstacle_cloud` (overrides ``cloud_xyz_W``; reuse it across candidates).
+            opening: finger separation [m] for the approach (default ``config.grasp_width_open``); e.g. a
+                mug rim grasp needs a narrow one so that the inner finger fits inside the mug.
 
         Returns:
             A :class:`Plan` (``held_object_xyz_G`` set to the object's points in G) or a typed
@@ -210,12 +224,13 @@ class Planner:
         if cloud is None:
             cloud = self.obstacle_cloud(cloud_xyz_W, q0)
         X = pick_key_poses(X_WG, cfg)
+        open_w = _as_width(cfg.grasp_width_open if opening is None else opening)
         # Approach and grasp ignore the points between the fingers (the object itself).
         if cloud is not None and len(cloud):
-            corridor = self.grasp_corridor_mask(cloud.xyz, X["grasp"])
+            corridor = self.grasp_corridor_mask(cloud.xyz, X["grasp"], open_w)
             approach_cloud = _subset(cloud, ~corridor)
             if object_xyz_W is None:
-                obj_mask = self.object_cluster(cloud, X["grasp"])
+                obj_mask = self.object_cluster(cloud, X["grasp"], open_w)
                 obj_W = cloud.xyz[obj_mask]
             else:
                 obj_W = np.asarray(object_xyz_W, dtype=np.float64)
@@ -227,7 +242,6 @@ class Planner:
         else:
             approach_cloud = lift_cloud = cloud
             obj_W = np.zeros((0, 3)) if object_xyz_W is None else np.asarray(object_xyz_W, dtype=np.float64)
-        open_w = cfg.grasp_width_open
         # Quick reject: the gripper alone at the grasp, against the cloud.
         hit = self._gripper_hits_cloud(X["grasp"], approach_cloud, open_w)
         if hit is not None:
@@ -280,6 +294,7 @@ class Planner:
         held_object_xyz_G: np.ndarray | None = None,
         cloud_xyz_W: np.ndarray | None = None,
         cloud: ObstacleCloud | None = None,
+        opening: float | None = None,
     ) -> Plan | Rejection:
         """Plan transport, place, release (open) and retreat for the place pose ``X_WG`` of G.
 
@@ -291,6 +306,8 @@ class Planner:
             cloud_xyz_W: ``[N, 3]`` observed scene points in W (points on the robot and held object are
                 dropped using ``q_current``).
             cloud: a prepared obstacle cloud (overrides ``cloud_xyz_W``).
+            opening: finger separation [m] at release (default ``config.grasp_width_open``); the fingers
+                are checked at this width throughout (conservative while closed on the object).
 
         Returns:
             A :class:`Plan` or a typed :class:`Rejection`.
@@ -305,7 +322,7 @@ class Planner:
             if cloud is None:
                 cloud = self.obstacle_cloud(cloud_xyz_W, q0)
             X = place_key_poses(X_WG, cfg)
-            w = cfg.grasp_width_open
+            w = _as_width(cfg.grasp_width_open if opening is None else opening)
             hit = self._gripper_hits_cloud(X["place"], cloud, w)
             if hit is not None:
                 return Rejection(RejectReason.COLLISION, "place",
@@ -336,7 +353,7 @@ class Planner:
         legs = [("transport", wp, chk, 0.0) for wp, chk in transport]
         legs += [("place", np.stack([pre.q, place.q]), down, cfg.gripper_dwell),
                  ("retreat", np.stack([place.q, retreat.q]), back, 0.0)]
-        actions = [(None, cfg.grasp_width_closed, cfg.grip_force), ("place", cfg.grasp_width_open, cfg.grip_force)]
+        actions = [(None, cfg.grasp_width_closed, cfg.grip_force), ("place", w, cfg.grip_force)]
         info = {"planning_seconds": time.perf_counter() - t0, "num_transit_legs": len(transport)}
         return self._assemble("place", keys, legs, actions, np.zeros((0, 3)), info)
 
@@ -349,6 +366,7 @@ class Planner:
         stage: str = "pick",
         cloud_xyz_W: np.ndarray | None = None,
         held_object_xyz_G: np.ndarray | None = None,
+        opening: float | None = None,
     ) -> FilterResult:
         """Return the first candidate (in rank order) with a complete collision-free plan.
 
@@ -358,6 +376,7 @@ class Planner:
             stage: "pick" or "place".
             cloud_xyz_W: ``[N, 3]`` scene cloud in W.
             held_object_xyz_G: for "place", the held object's points in G.
+            opening: finger separation [m] for the approach (pick) or the release (place).
 
         Returns:
             A :class:`FilterResult` with a typed :class:`Rejection` for every rejected candidate.
@@ -377,9 +396,9 @@ class Planner:
         rejections = []
         for i, X in enumerate(X_all):
             if stage == "pick":
-                out = self.plan_pick(X, q0, cloud=cloud)
+                out = self.plan_pick(X, q0, cloud=cloud, opening=opening)
             else:
-                out = self.plan_place(X, q0, cloud=cloud, held_object_xyz_G=held_object_xyz_G)
+                out = self.plan_place(X, q0, cloud=cloud, held_object_xyz_G=held_object_xyz_G, opening=opening)
             if isinstance(out, Plan):
                 return FilterResult(out, i, tuple(rejections), time.perf_counter() - t0)
             rejections.append(Rejection(out.reason, out.where, out.detail, out.collision, i))
@@ -396,6 +415,13 @@ class Planner:
         gap = d - r - self.config.cloud_margin
         i = int(np.argmin(gap))
         return f"{names[i]} vs scene_cloud, {1000 * (d[i] - r[i]):.1f} mm" if gap[i] < 0 else None
+
+
+def _as_width(width: float) -> float:
+    w = float(width)
+    if not 0.0 < w <= 0.11:
+        raise ValueError(f"opening must be a finger separation in (0, 0.11] m, got {width}")
+    return w
 
 
 def _subset(cloud: ObstacleCloud, keep: np.ndarray) -> ObstacleCloud:

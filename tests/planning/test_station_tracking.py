@@ -55,3 +55,35 @@ def test_station_tracks_planned_pick_approach_lift():
     assert np.linalg.norm(X_end[:3, 3] - plan.key_pose("lift").X_WG[:3, 3]) < 0.005
     width, _ = station.diagram.GetOutputPort("wsg.state_measured").Eval(st.GetMyContextFromRoot(ctx))
     assert width < 0.01
+
+
+def test_station_cloud_mug_rim_grasps_filtered_and_planned():
+    """Station cameras -> scene cloud -> filter the mug's rim grasps -> pick, then a place."""
+    station = build_station(load_scenario("mug_on_hanger"))
+    ctx = station.diagram.CreateDefaultContext()
+    pc = station.diagram.GetOutputPort("scene_point_cloud").Eval(ctx)
+    xyz = pc.xyzs().T.astype(float)
+    xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+    model = CollisionModel(station.diagram, station.plant, station.scene_graph, iiwa=station.robot.iiwa,
+                           wsg=station.robot.wsg)
+    planner = Planner(model)
+    q0 = np.asarray(station.scenario.q0, dtype=float)
+    mug = station.object_models["mug"]
+    X_WO = station.scenario.objects[0].pose.matrix()
+    candidates = X_WO @ mug.rim_grasp_poses(10)
+    # Fully open, the inner finger would go through the far wall of the mug: every candidate is rejected.
+    wide = planner.filter_candidates(candidates, q0, cloud_xyz_W=xyz)
+    assert not wide.success
+    assert all(r.reason.value == "collision" and r.where == "grasp" for r in wide.rejections)
+    res = planner.filter_candidates(candidates, q0, cloud_xyz_W=xyz, opening=mug.rim_grasp_opening)
+    assert res.success, [r.describe() for r in res.rejections]
+    plan = res.plan
+    assert plan.gripper[0].width == mug.rim_grasp_opening
+    # The held object model is the mug (about its diameter across, its height deep).
+    extent = np.ptp(plan.held_object_xyz_G, axis=0)
+    assert 0.05 < extent.max() < 0.2
+    X_place = candidates[res.index].copy()
+    X_place[:3, 3] = (0.5, 0.05, 0.2)
+    place = planner.plan_place(X_place, plan.q_end, held_object_xyz_G=plan.held_object_xyz_G,
+                               cloud_xyz_W=xyz, opening=mug.rim_grasp_opening)
+    assert isinstance(place, Plan), place
