@@ -20,13 +20,28 @@ import torch
 from manip_system.core import types as core_types
 
 
+def _as_tensor(x: object, name: str) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        return x
+    try:
+        a = np.asarray(x)
+    except Exception as e:
+        raise ValueError(
+            f"PointCloud.{name} must be a tensor or array, got {type(x).__name__}"
+        ) from e
+    if a.dtype.kind not in "fiub":
+        raise ValueError(f"PointCloud.{name} must hold numbers, got dtype {a.dtype}")
+    return torch.as_tensor(a if a.dtype.kind == "f" else a.astype(np.float32))
+
+
 @dataclass(frozen=True)
 class PointCloud:
     """A coloured point cloud as torch tensors.
 
     Attributes:
-        xyz: ``[N, 3]`` float positions in metres (N >= 1).
-        rgb: ``[N, 3]`` float colours in [0, 1], same dtype and device as ``xyz``.
+        xyz: ``[N, 3]`` float positions in metres (N >= 1). Arrays and nested lists are converted
+            (floating arrays keep their precision, others become float32).
+        rgb: ``[N, 3]`` float colours in [0, 1], stored with the dtype and device of ``xyz``.
 
     Raises:
         ValueError: wrong shapes, an empty cloud, non-finite coordinates or colours outside [0, 1].
@@ -36,12 +51,9 @@ class PointCloud:
     rgb: torch.Tensor
 
     def __post_init__(self) -> None:
-        xyz, rgb = self.xyz, self.rgb
-        if not isinstance(xyz, torch.Tensor) or not isinstance(rgb, torch.Tensor):
-            raise ValueError(
-                f"PointCloud.xyz and rgb must be torch tensors, got {type(xyz).__name__} and "
-                f"{type(rgb).__name__} (use PointCloud.from_numpy for arrays)"
-            )
+        xyz, rgb = _as_tensor(self.xyz, "xyz"), _as_tensor(self.rgb, "rgb")
+        object.__setattr__(self, "xyz", xyz)
+        object.__setattr__(self, "rgb", rgb)
         if xyz.ndim != 2 or xyz.shape[1] != 3:
             raise ValueError(f"PointCloud.xyz must be [N, 3], got shape {tuple(xyz.shape)}")
         if xyz.shape[0] == 0:

@@ -40,6 +40,7 @@ import torch
 from e3nn import o3
 from torch import nn
 
+from manip_system.core import types as core_types
 from manip_system.core.config import load_dataclass, to_dict
 from manip_system.learning import se3
 from manip_system.learning.encoder import (
@@ -303,23 +304,25 @@ class ScoreModel(nn.Module):
         """Number of learned scalars."""
         return sum(p.numel() for p in self.parameters())
 
-    def _cloud(self, cloud: PointCloud, name: str) -> PointCloud:
+    def _cloud(self, cloud: PointCloud | core_types.PointCloud, name: str) -> PointCloud:
+        if isinstance(cloud, core_types.PointCloud):
+            cloud = PointCloud.from_numpy(cloud, dtype=self.dtype, device=self.device)
         if not isinstance(cloud, PointCloud):
             raise ValueError(
                 f"{name} must be a manip_system.learning.PointCloud, got {type(cloud).__name__}"
             )
         return cloud.to(self.device, self.dtype)
 
-    def prepare_scene(self, scene: PointCloud) -> SceneGraph:
+    def prepare_scene(self, scene: PointCloud | core_types.PointCloud) -> SceneGraph:
         """Sampling and radius graphs of a scene (no learned parts; reusable across steps)."""
         s = self._cloud(scene, "scene")
         return build_scene_graph(s.xyz, s.rgb, self.config.scale_points, self.config.conv_radii)
 
-    def encode_scene(self, scene: PointCloud | SceneGraph) -> SceneEncoding:
+    def encode_scene(self, scene: PointCloud | core_types.PointCloud | SceneGraph) -> SceneEncoding:
         """Encode a scene cloud (in W, metres) once per observation.
 
         Args:
-            scene: the cloud, or its :meth:`prepare_scene` graph.
+            scene: the cloud (torch or core numpy cloud), or its :meth:`prepare_scene` graph.
 
         Returns:
             The encoding :meth:`score` evaluates the scene field from.
@@ -330,15 +333,17 @@ class ScoreModel(nn.Module):
         nodes = self.scene_field.precompute(graph.positions[1:], features)
         return SceneEncoding(graph.centroid, nodes, int(graph.positions[0].shape[0]))
 
-    def encode_grasp(self, grasp: PointCloud) -> GraspEncoding:
+    def encode_grasp(self, grasp: PointCloud | core_types.PointCloud) -> GraspEncoding:
         """Encode a grasp cloud O_e (in G, metres): query points, descriptors, weight logits."""
         g = self._cloud(grasp, "grasp")
         return self.grasp_field.encode(g.xyz, g.rgb)
 
-    def _grasp_encoding(self, grasp: PointCloud | GraspEncoding) -> GraspEncoding:
+    def _grasp_encoding(
+        self, grasp: PointCloud | core_types.PointCloud | GraspEncoding
+    ) -> GraspEncoding:
         if isinstance(grasp, GraspEncoding):
             return grasp
-        if torch.is_grad_enabled():
+        if torch.is_grad_enabled() or not isinstance(grasp, PointCloud):
             return self.encode_grasp(grasp)
         # Without gradients (sampling), reuse the encoding of the same, unmodified cloud and weights.
         # The key holds the cloud itself (so its id is not reused) and the parameter versions.
@@ -390,7 +395,7 @@ class ScoreModel(nn.Module):
         X: torch.Tensor,
         t: torch.Tensor | float,
         encoding: SceneEncoding,
-        grasp: PointCloud | GraspEncoding,
+        grasp: PointCloud | core_types.PointCloud | GraspEncoding,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Body-frame score at poses X.
 
@@ -398,7 +403,7 @@ class ScoreModel(nn.Module):
             X: ``[B, 4, 4]`` gripper poses X_WG (metres).
             t: ``[B]`` diffusion times in (0, 1] (a scalar is broadcast).
             encoding: :meth:`encode_scene` of the scene cloud O_s.
-            grasp: the grasp cloud O_e in G, or its :meth:`encode_grasp`.
+            grasp: the grasp cloud O_e in G (torch or core numpy cloud), or its :meth:`encode_grasp`.
 
         Returns:
             ``(s_omega [B, 3], s_v [B, 3])`` in the body frame of X: 1/rad and 1/m.

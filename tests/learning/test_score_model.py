@@ -238,6 +238,9 @@ def test_encode_from_prepared_graph_and_grasp_encoding(clouds, poses):
             *poses, model.encode_scene(model.prepare_scene(scene)), model.encode_grasp(grasp)
         )
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    with torch.no_grad():  # numpy clouds of manip_system.core are accepted as well
+        c = model.score(*poses, model.encode_scene(scene.to_numpy("W")), grasp.to_numpy("G"))
+    assert torch.equal(a[0], c[0]) and torch.equal(a[1], c[1])
 
 
 def test_grasp_cache_follows_weight_updates(clouds, poses):
@@ -363,8 +366,12 @@ def test_pointcloud_validation_and_conversion():
         PointCloud(z, torch.full((4, 3), -0.1))
     with pytest.raises(ValueError, match="empty"):
         PointCloud(torch.zeros(0, 3), torch.zeros(0, 3))
-    with pytest.raises(ValueError, match="torch tensors"):
-        PointCloud(np.zeros((4, 3)), np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="must hold numbers"):
+        PointCloud(np.array([["a", "b", "c"]]), np.zeros((1, 3)))
+    arr = PointCloud(np.zeros((4, 3)), np.full((4, 3), 0.5))  # arrays are converted
+    assert arr.dtype == torch.float64 and torch.equal(
+        arr.rgb, torch.full((4, 3), 0.5, dtype=torch.float64)
+    )
     core = core_types.PointCloud(
         np.random.default_rng(0).random((6, 3)), np.full((6, 3), 0.25), "G"
     )
