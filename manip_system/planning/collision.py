@@ -51,7 +51,8 @@ class Collision:
 
     Attributes:
         kind: "fixture" (robot vs known fixture), "self" (robot vs robot), "cloud" (robot vs scene
-            cloud), "held_fixture" / "held_cloud" (held object vs fixture / cloud).
+            cloud), "held_fixture" / "held_cloud" / "held_self" (held object vs fixture / cloud / arm
+            links 0-5).
         body: the robot body (or "held_object") involved.
         other: the other body name, or "scene_cloud".
         distance: signed distance [m] (negative = penetration) or the sphere-to-point clearance.
@@ -331,6 +332,13 @@ class CollisionModel:
         self._sphere_p_B = np.vstack(centres)
         self._sphere_r = np.concatenate(radii)
         self._sphere_owner = np.concatenate(owner)
+        # Robot spheres a held object must keep clear of: the arm up to link 5 (the wrist links 6 and 7
+        # and the gripper sit next to a held object by construction).
+        near = {"iiwa_link_6", "iiwa_link_7"}
+        arm = [
+            int(b.model_instance()) == int(self.iiwa) and b.name() not in near for b in self.robot_bodies
+        ]
+        self._held_vs_arm = np.array(arm)[self._sphere_owner]
 
     @property
     def num_spheres(self) -> int:
@@ -457,6 +465,13 @@ class CollisionModel:
                 i = int(np.argmin(gap))
                 if gap[i] < 0:
                     return Collision("held_cloud", "held_object", "scene_cloud", float(d[i] - self._held_r[i]))
+        if check_held and len(held_c) and np.any(self._held_vs_arm):
+            arm_c, arm_r = robot_c[self._held_vs_arm], self._sphere_r[self._held_vs_arm]
+            d = np.linalg.norm(held_c[:, None] - arm_c[None], axis=2) - self._held_r[:, None] - arm_r[None]
+            i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+            if d[i, j] < margin:
+                name = self.robot_bodies[self._sphere_owner[np.flatnonzero(self._held_vs_arm)[j]]].name()
+                return Collision("held_self", "held_object", name, float(d[i, j]))
         if check_held and len(held_c) and len(self.fixture_distance):
             gap = self.fixture_distance(held_c) - self._held_r - d_min
             i = int(np.argmin(gap))

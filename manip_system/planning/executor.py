@@ -1,11 +1,18 @@
 """Online execution: a periodic Drake system that turns plans into smooth, jerk-limited iiwa commands.
 
 Every period, ruckig moves the commanded state (position, velocity, acceleration) one step towards the
-plan's state at the next sample time, within the velocity, acceleration and jerk limits. The command is
-therefore continuous in position, velocity and acceleration whatever happens to the plan: a new plan
-arriving mid-motion (it should start near the current command) is blended into, and ``stop`` brings
-the arm to rest with a jerk-limited ramp instead of a jump. Gripper commands come from the plan's
-gripper actions at the plan's clock.
+plan's (toppra) state at the next sample time, within the velocity, acceleration and jerk limits, so
+the command is continuous in position, velocity and acceleration whatever happens to the plan.
+
+- On a plan's straight joint segment the step is a 1-D ruckig problem in the segment's path
+  coordinate, so the command stays exactly on the collision-checked line (it lags the toppra timing
+  by the jerk ramps, a few tens of ms).
+- The next segment is entered only once the command has arrived, at rest, at the end of the current
+  one (the plan clock waits meanwhile), so corners are not cut and gripper actions, timed on the plan
+  clock, happen only when the arm is there.
+- A new plan arriving mid-motion (it should start near the current command) is blended into with a
+  7-D time-synchronised ruckig chase until its next segment boundary; ``stop`` decelerates with a
+  jerk-limited ramp (along the current segment when on one) instead of a jump.
 """
 
 from __future__ import annotations
@@ -108,9 +115,10 @@ class PlanExecutor(LeafSystem):
         context.SetDiscreteState(self._x, x)
 
     def stop(self, context: Context) -> None:
-        """Bring the arm to rest with jerk-limited deceleration and hold there (the plan is dropped)."""
-        seen = context.get_abstract_state(self._slot).get_value().uid_seen
-        context.SetAbstractState(self._slot, _PlanSlot(None, context.get_time(), _STOP, seen))
+        """Bring the arm to rest with jerk-limited deceleration (along the current straight segment when
+        it is on one) and hold there; the plan is not resumed."""
+        current = context.get_abstract_state(self._slot).get_value()
+        context.SetAbstractState(self._slot, _PlanSlot(current.plan, context.get_time(), _STOP, current.uid_seen))
 
     def set_commanded_position(self, context: Context, q: np.ndarray) -> None:
         """Reset the command to rest at ``q [7]`` (use before a simulation starts)."""
@@ -144,6 +152,13 @@ class PlanExecutor(LeafSystem):
         inp.max_jerk = self.limits.jerk
         done = 0.0
         if slot.mode == _STOP:
+            wp = None if slot.plan is None else slot.plan.segments[seg].path.waypoints
+            if on_line and wp is not None and len(wp) == 2:  # decelerate along the checked line
+                out = self._line_step(wp, q, v, a, None, np.zeros(7), np.zeros(7))
+                if out is not None:
+                    rest = float(np.abs(out[1]).max() < 1e-9 and np.abs(out[2]).max() < 1e-9)
+                    self._write(state, x, *out, width, force, t_plan, rest, seg, True)
+                    return
             inp.control_interface = ControlInterface.Velocity
             inp.target_velocity, inp.target_acceleration = np.zeros(7), np.zeros(7)
         elif slot.plan is None:
@@ -211,7 +226,10 @@ class PlanExecutor(LeafSystem):
         inp.current_position = [float((q - A) @ d / dd)]
         inp.current_velocity = [float(v @ d / dd)]
         inp.current_acceleration = [float(a @ d / dd)]
-        inp.target_position = [float((qt - A) @ d / dd)]
+        if qt is None:  # stop: velocity interface, come to rest on the line
+            inp.control_interface = ControlInterface.Velocity
+        else:
+            inp.target_position = [float((qt - A) @ d / dd)]
         inp.target_velocity = [float(vt @ d / dd)]
         inp.target_acceleration = [float(at @ d / dd)]
         inp.max_velocity = [float(np.min(self.limits.velocity[nz] / ad[nz]))]
@@ -228,7 +246,7 @@ class PlanExecutor(LeafSystem):
             if res in (Result.Working, Result.Finished):
                 step = min(self.period, traj.duration)
                 (s,), (sd,), (sdd,) = traj.at_time(step)
-                if step < self.period:
+                if step < self.period and qt is not None:
                     s, sd, sdd = inp.target_position[0], inp.target_velocity[0], inp.target_acceleration[0]
                 return A + s * d, sd * d, sdd * d
         return None

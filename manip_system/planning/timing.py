@@ -9,6 +9,7 @@ import numpy as np
 import toppra
 import toppra.algorithm
 import toppra.constraint
+from scipy.interpolate import CubicSpline
 
 from manip_system.planning.limits import JointLimits
 
@@ -27,8 +28,8 @@ class TimedPath:
     """A rest-to-rest trajectory through joint waypoints.
 
     Attributes:
-        waypoints: ``[K, n]`` rad, the geometric path (piecewise cubic spline through them; a straight
-            line for K = 2).
+        waypoints: ``[K, n]`` rad, the geometric path (cubic spline through them in the cumulative
+            joint-space length; a straight line for K = 2).
         duration: seconds.
         time_scale: factor >= 1 by which toppra's time was stretched so that 1 kHz samples respect the
             limits exactly.
@@ -37,7 +38,8 @@ class TimedPath:
     waypoints: np.ndarray
     duration: float
     time_scale: float
-    _traj: object = None
+    _spline: CubicSpline | None = None
+    _grid: tuple | None = None  # toppra's (t_i, s_i, sd_i, sdd_i) of its constant-acceleration intervals
 
     def sample(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration at times ``t`` (scalar or ``[T]``) -> each ``[n]`` or ``[T, n]``."""
@@ -45,21 +47,31 @@ class TimedPath:
         scalar = t_arr.ndim == 0
         t_arr = np.atleast_1d(t_arr)
         n = self.waypoints.shape[1]
-        if self._traj is None:
+        if self._spline is None:
             q = np.repeat(self.waypoints[-1:], len(t_arr), 0)
             qd = qdd = np.zeros((len(t_arr), n))
         else:
             k = self.time_scale
-            s = t_arr / k
-            q = self._traj(s)
-            qd = self._traj(s, 1) / k
-            qdd = self._traj(s, 2) / (k * k)
+            q, qd, qdd = _evaluate(self._spline, self._grid, t_arr / k)
+            qd, qdd = qd / k, qdd / (k * k)
             end = t_arr >= self.duration
             if np.any(end):  # exact end state
                 q[end], qd[end], qdd[end] = self.waypoints[-1], 0.0, 0.0
         if scalar:
             return q[0], qd[0], qdd[0]
         return q, qd, qdd
+
+
+def _evaluate(spline: CubicSpline, grid: tuple, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q, qd, qdd of the toppra constant-acceleration parameterisation at toppra times ``ts`` ``[T]``."""
+    t_i, s_i, sd_i, sdd_i = grid
+    idx = np.clip(np.searchsorted(t_i, ts, side="right") - 1, 0, len(sdd_i) - 1)
+    dt = ts - t_i[idx]
+    sdd = sdd_i[idx]
+    sd = sd_i[idx] + dt * sdd
+    s = np.minimum(s_i[idx] + dt * sd_i[idx] + 0.5 * dt * dt * sdd, s_i[-1])
+    dq, ddq = spline(s, 1), spline(s, 2)
+    return spline(s), dq * sd[:, None], ddq * (sd * sd)[:, None] + dq * sdd[:, None]
 
 
 def time_parameterize(
@@ -87,12 +99,13 @@ def time_parameterize(
         raise ValueError("waypoints contain NaN or infinite values")
     keep = np.concatenate([[True], np.linalg.norm(np.diff(wp, axis=0), axis=1) > 1e-9])
     wp = wp[keep]
-    if len(wp) < 2:
-        return TimedPath(wp, 0.0, 1.0, None)
     lim = limits.scaled(speed_fraction)
+    if len(wp) < 2:
+        return TimedPath(wp, 0.0, 1.0)
     # Path parameter: cumulative joint-space length (well-conditioned for toppra).
     ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))])
-    path = toppra.SplineInterpolator(ss, wp, bc_type="clamped" if len(wp) > 2 else "not-a-knot")
+    bc = "clamped" if len(wp) > 2 else "not-a-knot"
+    path = toppra.SplineInterpolator(ss, wp, bc_type=bc)
     constraints = [
         toppra.constraint.JointVelocityConstraint(np.stack([-lim.velocity, lim.velocity], 1)),
         toppra.constraint.JointAccelerationConstraint(np.stack([-lim.acceleration, lim.acceleration], 1)),
@@ -100,12 +113,20 @@ def time_parameterize(
     algo = toppra.algorithm.TOPPRA(
         constraints, path, parametrizer="ParametrizeConstAccel", gridpt_min_nb_points=grid_points
     )
-    traj = algo.compute_trajectory(0.0, 0.0)
-    if traj is None:
-        raise TimingError("toppra failed to parameterise the path")
-    t_end = float(traj.path_interval[1])
-    ts = np.arange(0.0, t_end, VERIFY_DT)
-    ratio_v = np.max(np.abs(traj(ts, 1)) / lim.velocity)
-    ratio_a = np.max(np.abs(traj(ts, 2)) / lim.acceleration)
+    algo.compute_parameterization(0.0, 0.0)
+    data = algo.problem_data
+    if data.return_code != toppra.algorithm.ParameterizationReturnCode.Ok or data.sd_vec is None:
+        raise TimingError(f"toppra failed to parameterise the path ({data.return_code})")
+    s_i = np.asarray(data.gridpoints, dtype=np.float64)
+    sd_i = np.sqrt(np.maximum(np.asarray(data.sd_vec, dtype=np.float64) ** 2, 0.0))
+    ds = np.diff(s_i)
+    sdd_i = 0.5 * (sd_i[1:] ** 2 - sd_i[:-1] ** 2) / ds
+    t_i = np.concatenate([[0.0], np.cumsum(2.0 * ds / (sd_i[:-1] + sd_i[1:]))])
+    grid = (t_i, s_i, sd_i, sdd_i)
+    spline = CubicSpline(ss, wp, bc_type=bc)
+    t_end = float(t_i[-1])
+    _, qd, qdd = _evaluate(spline, grid, np.arange(0.0, t_end, VERIFY_DT))
+    ratio_v = np.max(np.abs(qd) / lim.velocity)
+    ratio_a = np.max(np.abs(qdd) / lim.acceleration)
     scale = max(1.0, float(ratio_v), float(np.sqrt(ratio_a))) * (1.0 + 1e-6)
-    return TimedPath(wp, t_end * scale, scale, traj)
+    return TimedPath(wp, t_end * scale, scale, spline, grid)

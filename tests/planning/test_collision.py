@@ -118,3 +118,15 @@ def test_bad_cloud_input_raises():
         ObstacleCloud(np.array([[0.0, np.nan, 0.0]]), 0.01)
     with pytest.raises(ValueError, match=r"\[N, 3\]"):
         ObstacleCloud(np.zeros((4, 2)), 0.01)
+
+
+def test_held_object_collides_with_the_arm(fresh_planner, q_start):
+    m = fresh_planner.model
+    X_WG = m.X_WG(q_start)
+    # A long rod from the gripper back towards the robot base (along world -x): it reaches the elbow links.
+    p_W = X_WG[:3, 3] + np.linspace(0.0, 1.0, 40)[:, None] * (np.array([0.0, 0.0, 0.45]) - X_WG[:3, 3])
+    X_GW = np.linalg.inv(X_WG)
+    m.attach_object(p_W @ X_GW[:3, :3].T + X_GW[:3, 3])
+    hit = m.check(q_start)
+    m.detach_object()
+    assert hit is not None and hit.kind == "held_self" and hit.other.startswith("iiwa_link_")

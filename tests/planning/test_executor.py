@@ -120,6 +120,13 @@ def test_stop_decelerates_without_jump(pick_plan):
     i = np.searchsorted(t, 0.5)
     assert np.abs(q[-1] - q[i]).max() < 0.2
     assert np.abs(q[-1] - pick_plan.q_end).max() > 0.1
+    # It stopped on the planned (collision-checked) straight segment.
+    wp = pick_plan.segments[0].path.waypoints
+    d = wp[1] - wp[0]
+    s = (q[-1] - wp[0]) @ d / (d @ d)
+    assert 0.0 < s < 1.0
+    np.testing.assert_allclose(q[-1], wp[0] + s * d, atol=1e-9)
+    assert ex.GetOutputPort("progress").Eval(ctx)[1] == 1.0
 
 
 def test_plan_input_port_starts_a_plan(pick_plan):
