@@ -31,6 +31,10 @@ class PlannerConfig:
         grip_force: WSG force limit [N] while closing.
         gripper_dwell: time [s] the arm holds still while the gripper opens or closes.
         held_object_radius: radius [m] of the spheres that model a held object from its points.
+        lift_contact_zone: the held object is not checked while the gripper is within this distance [m]
+            of the grasp pose (the object still touches its support).
+        place_contact_zone: nor within this distance [m] of the place pose on the final placing motion
+            (the object meets its target there).
         seed: seed of the random IK seeds.
     """
 
@@ -52,6 +56,8 @@ class PlannerConfig:
     grip_force: float = 40.0
     gripper_dwell: float = 0.5
     held_object_radius: float = 0.01
+    lift_contact_zone: float = 0.03
+    place_contact_zone: float = 0.105
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -64,7 +70,7 @@ class PlannerConfig:
                 raise ValueError(f"PlannerConfig.{name} must be > 0, got {getattr(self, name)}")
         non_negative = (
             "pregrasp_offset", "lift_height", "preplace_offset", "retreat_offset", "min_distance",
-            "cloud_margin", "grasp_width_closed", "gripper_dwell",
+            "cloud_margin", "grasp_width_closed", "gripper_dwell", "lift_contact_zone", "place_contact_zone",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0:

@@ -10,7 +10,11 @@ Scene-cloud handling: points on fixtures (already modelled) and on the robot are
 points between the open fingers at the grasp (the *grasp corridor*) are the object: they are not
 obstacles for the approach, and the object's cluster grown from them is attached to the gripper for
 the lift. Near a contact (grasp or place pose) the held object is not checked, since it touches its
-support there.
+support there (``config.lift_contact_zone``); on the final placing motion it is not checked within
+``config.place_contact_zone`` of the place pose (by default the whole motion from the pre-place):
+there the object is meant to meet its target (a handle threading onto a peg), the place pose itself
+comes from the proposer, and the sphere model of the object is too coarse for such clearances. The
+robot and gripper are checked everywhere.
 """
 
 from __future__ import annotations
@@ -35,14 +39,13 @@ from manip_system.planning.plans import (
 from manip_system.planning.poses import (
     pick_key_poses,
     place_key_poses,
+    translate_in_G,
     translate_in_W,
     validate_pose,
     validate_poses,
 )
 from manip_system.planning.timing import TimingError, time_parameterize
 
-#: Radius [m] around a contact pose inside which the held object is not checked.
-CONTACT_ZONE = 0.03
 #: Via-pose heights [m] above the higher end tried when a transit is blocked.
 DETOUR_HEIGHTS = (0.15, 0.30)
 
@@ -273,7 +276,7 @@ class Planner:
             if isinstance(approach, Rejection):
                 return approach
             lift_chk = self._segment_check("lift", np.stack([grasp.q, lift.q]), lift_cloud, width=open_w,
-                                           held_free_near=X["grasp"][:3, 3], held_free_radius=CONTACT_ZONE)
+                                           held_free_near=X["grasp"][:3, 3], held_free_radius=cfg.lift_contact_zone)
             if isinstance(lift_chk, Rejection):
                 return lift_chk
         finally:
@@ -295,6 +298,7 @@ class Planner:
         cloud_xyz_W: np.ndarray | None = None,
         cloud: ObstacleCloud | None = None,
         opening: float | None = None,
+        approach_W: np.ndarray | None = None,
     ) -> Plan | Rejection:
         """Plan transport, place, release (open) and retreat for the place pose ``X_WG`` of G.
 
@@ -308,6 +312,8 @@ class Planner:
             cloud: a prepared obstacle cloud (overrides ``cloud_xyz_W``).
             opening: finger separation [m] at release (default ``config.grasp_width_open``); the fingers
                 are checked at this width throughout (conservative while closed on the object).
+            approach_W: ``[3]`` world direction of the final placing motion (e.g. along a peg); the
+                pre-place pose is ``config.preplace_offset`` back along it. None: ``config.place_approach``.
 
         Returns:
             A :class:`Plan` or a typed :class:`Rejection`.
@@ -322,6 +328,11 @@ class Planner:
             if cloud is None:
                 cloud = self.obstacle_cloud(cloud_xyz_W, q0)
             X = place_key_poses(X_WG, cfg)
+            if approach_W is not None:
+                u = np.asarray(approach_W, dtype=np.float64).reshape(-1)
+                if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-9:
+                    raise ValueError(f"approach_W must be a finite non-zero [3] vector, got {approach_W!r}")
+                X["preplace"] = translate_in_W(X["place"], -cfg.preplace_offset * u / np.linalg.norm(u))
             w = _as_width(cfg.grasp_width_open if opening is None else opening)
             hit = self._gripper_hits_cloud(X["place"], cloud, w)
             if hit is not None:
@@ -337,17 +348,31 @@ class Planner:
             if isinstance(transport, Rejection):
                 return transport
             down = self._segment_check("place", np.stack([pre.q, place.q]), cloud, width=w,
-                                       held_free_near=X["place"][:3, 3], held_free_radius=CONTACT_ZONE)
+                                       held_free_near=X["place"][:3, 3], held_free_radius=cfg.place_contact_zone)
             if isinstance(down, Rejection):
                 return down
         finally:
             self.model.detach_object()
-        retreat = self._ik("retreat", X["retreat"], place.q, cloud, width=w)
-        if isinstance(retreat, Rejection):
-            return retreat
-        back = self._segment_check("retreat", np.stack([place.q, retreat.q]), cloud, width=w)
-        if isinstance(back, Rejection):
-            return back
+        # Retreat: back off along -z_G; if that is unreachable or blocked, straight up, then back along
+        # the placing motion, each at the full and at half the distance.
+        d = cfg.retreat_offset
+        options = [X["retreat"], translate_in_W(X["place"], (0.0, 0.0, d))]
+        options.append(X["preplace"] if approach_W is not None else translate_in_G(X["place"], -0.5 * d))
+        options += [translate_in_W(X["place"], (0.0, 0.0, 0.5 * d))]
+        first = None
+        for X_r in options:
+            retreat = self._ik("retreat", X_r, place.q, cloud, width=w)
+            if isinstance(retreat, Rejection):
+                first = first or retreat
+                continue
+            back = self._segment_check("retreat", np.stack([place.q, retreat.q]), cloud, width=w)
+            if isinstance(back, Rejection):
+                first = first or back
+                continue
+            X["retreat"] = X_r
+            break
+        else:
+            return first
         keys = [KeyPose("preplace", X["preplace"], pre.q), KeyPose("place", X["place"], place.q),
                 KeyPose("retreat", X["retreat"], retreat.q)]
         legs = [("transport", wp, chk, 0.0) for wp, chk in transport]
@@ -367,6 +392,7 @@ class Planner:
         cloud_xyz_W: np.ndarray | None = None,
         held_object_xyz_G: np.ndarray | None = None,
         opening: float | None = None,
+        approach_W: np.ndarray | None = None,
     ) -> FilterResult:
         """Return the first candidate (in rank order) with a complete collision-free plan.
 
@@ -377,6 +403,7 @@ class Planner:
             cloud_xyz_W: ``[N, 3]`` scene cloud in W.
             held_object_xyz_G: for "place", the held object's points in G.
             opening: finger separation [m] for the approach (pick) or the release (place).
+            approach_W: for "place", the world direction of the final placing motion.
 
         Returns:
             A :class:`FilterResult` with a typed :class:`Rejection` for every rejected candidate.
@@ -398,7 +425,8 @@ class Planner:
             if stage == "pick":
                 out = self.plan_pick(X, q0, cloud=cloud, opening=opening)
             else:
-                out = self.plan_place(X, q0, cloud=cloud, held_object_xyz_G=held_object_xyz_G, opening=opening)
+                out = self.plan_place(X, q0, cloud=cloud, held_object_xyz_G=held_object_xyz_G, opening=opening,
+                                      approach_W=approach_W)
             if isinstance(out, Plan):
                 return FilterResult(out, i, tuple(rejections), time.perf_counter() - t0)
             rejections.append(Rejection(out.reason, out.where, out.detail, out.collision, i))

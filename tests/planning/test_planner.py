@@ -146,3 +146,23 @@ def test_filter_bad_input(fresh_planner, q_start):
         fresh_planner.filter_candidates(grasp(0.5, 0, 0.1)[None], q_start, stage="drop")
     with pytest.raises(ValueError, match="q_current"):
         fresh_planner.plan_pick(grasp(0.5, 0, 0.1), np.zeros(6))
+
+
+def test_place_with_world_approach_direction(fresh_planner, q_start):
+    pick_q = fresh_planner.ik.solve(grasp(0.55, -0.2, 0.2), q_start).q
+    X_place = grasp(0.5, 0.15, 0.15)
+    u = np.array([1.0, 0.0, -1.0]) / np.sqrt(2.0)  # slanted, like threading a handle onto a peg
+    plan = fresh_planner.plan_place(X_place, pick_q, approach_W=u)
+    assert isinstance(plan, Plan), plan
+    pre = plan.key_pose("preplace").X_WG
+    np.testing.assert_allclose(pre[:3, 3], X_place[:3, 3] - fresh_planner.config.preplace_offset * u, atol=1e-12)
+    with pytest.raises(ValueError, match="approach_W"):
+        fresh_planner.plan_place(X_place, pick_q, approach_W=np.zeros(3))
+
+
+def test_opening_is_commanded_and_validated(fresh_planner, q_start):
+    plan = fresh_planner.plan_pick(grasp(0.6, -0.1, 0.1), q_start, opening=0.04)
+    assert isinstance(plan, Plan)
+    assert plan.gripper[0].width == 0.04
+    with pytest.raises(ValueError, match="opening"):
+        fresh_planner.plan_pick(grasp(0.6, -0.1, 0.1), q_start, opening=0.5)
