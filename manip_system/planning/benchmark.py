@@ -5,6 +5,11 @@ a box-shaped object to pick and seeded clutter that is seen only as a point clou
 candidates mix top-down grasps of the object (random yaw) with unreachable poses and poses inside the
 clutter, shuffled into a ranked list; likewise 10 place candidates. The stage time is the wall time of
 ``Planner.filter_candidates`` (rejections, the chosen plan and its toppra timing).
+
+Station scenes (``run_station``): the task scenes of both tasks (seeds 0-2) built by
+``sim.station``, the scene cloud rendered by its cameras, 10 ground-truth grasp candidates of the
+object (5 grasps and their 180° turns) filtered for the pick, then the place planned to the task's
+target (mug: hung on the peg, threading along it; bottle: on the tray).
 """
 
 from __future__ import annotations
@@ -139,17 +144,8 @@ def make_scene(seed: int) -> dict:
     return {"cloud": cloud, "pick": pick, "place": place, "object_center": obj_c}
 
 
-def run(num_scenes: int = 5, seed: int = 0) -> dict:
-    """Run the planner benchmark; returns the JSON-ready report.
-
-    Args:
-        num_scenes: number of seeded scenes.
-        seed: first scene seed.
-
-    Returns:
-        ``plan_seconds_per_stage`` (median over all stages), ``success_rate`` (scenes where both the pick
-        and the place found a plan), per-stage timings, rejection counts and the machine.
-    """
+def run_synthetic(num_scenes: int = 5, seed: int = 0) -> dict:
+    """The synthetic-scene part of the benchmark (see the module docstring)."""
     t_build = time.perf_counter()
     world = build_planning_world([((0.75, 0.45, 0.25), (0.06, 0.06, 0.5))])
     config = PlannerConfig()
@@ -179,7 +175,6 @@ def run(num_scenes: int = 5, seed: int = 0) -> dict:
         planner.ik.solve(scene["pick"][6], Q_START)
         ik_first.append(time.perf_counter() - t)
     return {
-        "benchmark": "planner",
         "plan_seconds_per_stage": float(np.median(stage_seconds)),
         "plan_seconds_per_stage_max": float(np.max(stage_seconds)),
         "success_rate": successes / num_scenes,
@@ -190,8 +185,109 @@ def run(num_scenes: int = 5, seed: int = 0) -> dict:
         "ik_seconds_median": float(np.median(ik_first)),
         "plan_duration_seconds_median": float(np.median(durations)) if durations else None,
         "world_build_seconds": build_seconds,
-        "target_seconds_per_stage": 0.5,
         "config": {"speed_fraction": config.speed_fraction, "check_resolution": config.check_resolution,
                    "num_seeds": config.num_seeds, "seed": seed},
+    }
+
+
+def _station_scene_stages(task: str, seed: int) -> tuple[list[float], bool, dict]:
+    """Filter 10 grasp candidates and plan the place in a station scene seen by its cameras."""
+    from manip_system.sim.station import build_station  # noqa: PLC0415  (heavy; only here)
+    from manip_system.sim.tasks import GRASP_OPENING, TASK_OBJECTS, sample_task_scenario  # noqa: PLC0415
+
+    station = build_station(sample_task_scenario(task, seed, "default"))
+    ctx = station.diagram.CreateDefaultContext()
+    xyz = station.diagram.GetOutputPort("scene_point_cloud").Eval(ctx).xyzs().T.astype(np.float64)
+    xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+    plant, plant_ctx = station.plant, station.plant.GetMyContextFromRoot(ctx)
+
+    def X_WO(name: str) -> np.ndarray:
+        body = plant.get_body(plant.GetBodyIndices(station.objects[name])[0])
+        return plant.EvalBodyPoseInWorld(plant_ctx, body).GetAsMatrix4()
+
+    obj_name, target_name = TASK_OBJECTS[task]
+    obj, target = station.object_models[obj_name], station.object_models[target_name]
+    X_OG = obj.rim_grasp_poses(5) if task == "mug_on_hanger" else obj.cap_grasp_poses(5)
+    X_OG = np.concatenate([X_OG, X_OG @ np.diag([-1.0, -1.0, 1.0, 1.0])])  # the same grasps turned 180°
+    candidates = X_WO(obj_name) @ X_OG
+    config = PlannerConfig(lift_height=0.15, grasp_width_open=GRASP_OPENING[task])
+    planner = Planner(CollisionModel(station.diagram, plant, station.scene_graph, iiwa=station.robot.iiwa,
+                                     wsg=station.robot.wsg, config=config))
+    q0 = np.asarray(station.scenario.q0, dtype=np.float64)
+    pick = planner.filter_candidates(candidates, q0, cloud_xyz_W=xyz)
+    reasons = {}
+    for r in pick.rejections:
+        reasons[r.reason.value] = reasons.get(r.reason.value, 0) + 1
+    if not pick.success:
+        return [pick.seconds], False, reasons
+    X_GO = np.linalg.inv(candidates[pick.index]) @ X_WO(obj_name)
+    approach = None
+    if task == "mug_on_hanger":
+        X_WT = X_WO(target_name)
+        X_WO_target = X_WT @ target.X_O_mug_hang(obj)
+        approach = -(X_WT[:3, :3] @ target.X_OP[:3, 2])
+    else:
+        X_WO_target = X_WO(target_name) @ target.X_OS
+        X_WO_target[2, 3] += 0.004
+        X_WO_target[:3, :3] = X_WO(obj_name)[:3, :3]
+    t = time.perf_counter()
+    place = planner.plan_place(X_WO_target @ np.linalg.inv(X_GO), pick.plan.q_end,
+                               held_object_xyz_G=pick.plan.held_object_xyz_G, cloud_xyz_W=xyz, approach_W=approach)
+    seconds = time.perf_counter() - t
+    if not hasattr(place, "segments"):
+        reasons[place.reason.value] = reasons.get(place.reason.value, 0) + 1
+    return [pick.seconds, seconds], hasattr(place, "segments"), reasons
+
+
+def run_station(seeds: tuple[int, ...] = (0, 1, 2)) -> dict:
+    """The station part: both tasks, each seed; the scene cloud comes from the station's cameras."""
+    stage_seconds, ok, reasons, scenes = [], [], {}, []
+    for task in ("mug_on_hanger", "bottle_on_tray"):
+        for seed in seeds:
+            secs, success, why = _station_scene_stages(task, seed)
+            stage_seconds += secs
+            ok.append(success)
+            scenes.append({"task": task, "seed": seed, "success": success, "stage_seconds": [round(x, 4) for x in secs]})
+            for k, v in why.items():
+                reasons[k] = reasons.get(k, 0) + v
+    return {
+        "plan_seconds_per_stage": float(np.median(stage_seconds)),
+        "plan_seconds_per_stage_max": float(np.max(stage_seconds)),
+        "success_rate": float(np.mean(ok)),
+        "num_scenes": len(ok),
+        "scenes": scenes,
+        "rejections": reasons,
+    }
+
+
+def run(num_scenes: int = 5, seed: int = 0, station: bool = True) -> dict:
+    """Run the planner benchmark; returns the JSON-ready report.
+
+    Args:
+        num_scenes: number of seeded synthetic scenes.
+        seed: first synthetic scene seed.
+        station: also run the station scenes (both tasks, seeds 0-2, clouds from the cameras).
+
+    Returns:
+        ``plan_seconds_per_stage`` (median over every stage of every scene), ``success_rate`` (scenes
+        where both the pick and the place found a plan), and the two parts' details.
+    """
+    synthetic = run_synthetic(num_scenes, seed)
+    parts = {"synthetic": synthetic}
+    if station:
+        parts["station"] = run_station()
+    all_stages = [x for p in parts.values() for x in (p["stage_seconds"] if "stage_seconds" in p else
+                                                       [y for sc in p["scenes"] for y in sc["stage_seconds"]])]
+    n = sum(p["num_scenes"] for p in parts.values())
+    successes = sum(p["success_rate"] * p["num_scenes"] for p in parts.values())
+    return {
+        "benchmark": "planner",
+        "plan_seconds_per_stage": float(np.median(all_stages)),
+        "plan_seconds_per_stage_max": float(np.max(all_stages)),
+        "success_rate": successes / n,
+        "num_scenes": n,
+        "candidates_per_stage": 10,
+        "target_seconds_per_stage": 0.5,
+        **parts,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
     }

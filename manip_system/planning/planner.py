@@ -140,32 +140,49 @@ class Planner:
             return chk
         return Rejection(RejectReason.PATH_BLOCKED, name, chk.collision.describe(), chk.collision)
 
-    def _transit(self, name: str, q_a: np.ndarray, q_b: np.ndarray, cloud, **kw) -> list | Rejection:
-        """Free joint waypoint lists from q_a to q_b: straight if possible, else via raised poses."""
+    def _transit(self, name: str, q_a: np.ndarray, q_b: np.ndarray, cloud, goal_vias: tuple = (),
+                 **kw) -> list | Rejection:
+        """Free joint waypoint lists from q_a to q_b: straight if possible, else via raised poses, else
+        via the poses ``goal_vias`` ([4, 4] X_WG, e.g. further back along a placing motion)."""
         first = self._segment_check(name, np.stack([q_a, q_b]), cloud, **kw)
         if isinstance(first, PathCheck):
             return [(np.stack([q_a, q_b]), first)]
+        held = kw.get("check_held", True)
         X_a, X_b = self.model.X_WG(q_a), self.model.X_WG(q_b)
         z_top = max(X_a[2, 3], X_b[2, 3])
-        for h in DETOUR_HEIGHTS:
-            via = []
-            for X, q_nom in ((X_a, q_a), (X_b, q_b)):
-                r = self.ik.solve(translate_in_W(X, (0.0, 0.0, z_top + h - X[2, 3])), q_nom, cloud=cloud,
-                                  check_held=kw.get("check_held", True))
-                if not r.success:
-                    break
-                via.append(r.q)
-            if len(via) < 2:
-                continue
-            legs, ok = [], True
-            for qa, qb in ((q_a, via[0]), (via[0], via[1]), (via[1], q_b)):
+
+        def solve(X: np.ndarray, q_nom: np.ndarray) -> np.ndarray | None:
+            r = self.ik.solve(X, q_nom, cloud=cloud, check_held=held)
+            return r.q if r.success else None
+
+        def legs_of(chain: list) -> list | None:
+            legs = []
+            for qa, qb in zip(chain[:-1], chain[1:]):
                 chk = self._segment_check(name, np.stack([qa, qb]), cloud, **kw)
                 if isinstance(chk, Rejection):
-                    ok = False
-                    break
+                    return None
                 legs.append((np.stack([qa, qb]), chk))
-            if ok:
+            return legs
+
+        raised_a = {}
+        for h in DETOUR_HEIGHTS:
+            raised_a[h] = solve(translate_in_W(X_a, (0.0, 0.0, z_top + h - X_a[2, 3])), q_a)
+            via_b = solve(translate_in_W(X_b, (0.0, 0.0, z_top + h - X_b[2, 3])), q_b)
+            if raised_a[h] is None or via_b is None:
+                continue
+            legs = legs_of([q_a, raised_a[h], via_b, q_b])
+            if legs:
                 return legs
+        for X_v in goal_vias:
+            via = solve(X_v, q_b)
+            if via is None:
+                continue
+            for chain in ([q_a, via, q_b], [q_a, raised_a.get(DETOUR_HEIGHTS[0]), via, q_b]):
+                if any(q is None for q in chain):
+                    continue
+                legs = legs_of(chain)
+                if legs:
+                    return legs
         return first
 
     def _assemble(self, stage: str, keys: list[KeyPose], legs: list, actions: list, held: np.ndarray,
@@ -344,7 +361,9 @@ class Planner:
             pre = self._ik("preplace", X["preplace"], place.q, cloud, width=w)
             if isinstance(pre, Rejection):
                 return pre
-            transport = self._transit("transport", q0, pre.q, cloud, width=w)
+            u = X["place"][:3, 3] - X["preplace"][:3, 3]
+            further = [translate_in_W(X["preplace"], -k * u) for k in (1.0, 2.0)]
+            transport = self._transit("transport", q0, pre.q, cloud, goal_vias=tuple(further), width=w)
             if isinstance(transport, Rejection):
                 return transport
             down = self._segment_check("place", np.stack([pre.q, place.q]), cloud, width=w,
