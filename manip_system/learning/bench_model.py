@@ -162,7 +162,7 @@ def run(
             "scene_points": len(scene),
             "grasp_points": len(grasp),
             "grasp_query_points": len(genc),
-            "scale_nodes": [int(p.shape[0]) for p in enc.nodes.positions],
+            "scale_nodes": torch.bincount(enc.nodes.scale).tolist(),
             "score_poses": 16,
             "train_poses": 20,
         },

@@ -36,12 +36,19 @@ L_SLICE = (slice(0, 1), slice(1, 4), slice(4, 9))
 L_OF_SLOT = (0, 1, 1, 1, 2, 2, 2, 2, 2)
 
 
-def spherical_harmonics9(u: torch.Tensor) -> torch.Tensor:
-    """Unnormalized spherical harmonics l = 0, 1, 2 of ``u [E, 3]`` → ``[E, 9]``.
-
-    They are polynomials (``|u|^l Y_l(û)``): smooth, and finite at ``u = 0``.
-    """
+def _e3nn_sh9(u: torch.Tensor) -> torch.Tensor:
     return o3.spherical_harmonics([0, 1, 2], u, normalize=False, normalization="component")
+
+
+def spherical_harmonics9(u: torch.Tensor) -> torch.Tensor:
+    """Unnormalized spherical harmonics l = 0, 1, 2 of ``u [E, 3]`` → ``[E, 9]`` (e3nn's basis).
+
+    They are polynomials (``|u|^l Y_l(û)``): smooth, and finite at ``u = 0``. Evaluated as
+    ``[1, A u, (u ⊗ u) B]`` with e3nn's forms (see :func:`_wigner_constants`), in four kernels.
+    """
+    A, _, Bf, _ = (c.like(u) for c in _wigner_constants())
+    uu = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
+    return torch.cat([torch.ones_like(u[:, :1]), u @ A.T, uu @ Bf.T], dim=1)
 
 
 class Constant:
@@ -71,7 +78,7 @@ def _wigner_constants() -> tuple[Constant, Constant, Constant, Constant]:
     if _WIGNER is None:
         e = torch.eye(3, dtype=torch.float64)
         pairs = torch.stack([e[a] + e[b] for a in range(3) for b in range(3)])
-        Y = spherical_harmonics9(torch.cat([e, pairs]))
+        Y = _e3nn_sh9(torch.cat([e, pairs]))
         A = Y[:3, 1:4].T  # columns Y1(e_a)
         Y2e, Y2p = Y[:3, 4:], Y[3:, 4:].view(3, 3, 5)
         B = (Y2p - Y2e[:, None] - Y2e[None, :]) / 2  # off-diagonal entries B[a, b, m]
@@ -124,6 +131,23 @@ class RadialBasis(nn.Module):
         return torch.exp(-(((u[:, None] - self.centers.like(u)) / self.width) ** 2))
 
 
+class _SlotIndex:
+    """``L_OF_SLOT`` as an int64 tensor on the device asked for."""
+
+    def __init__(self) -> None:
+        self._cache: dict[torch.device, torch.Tensor] = {}
+
+    def like_index(self, x: torch.Tensor) -> torch.Tensor:
+        if x.device not in self._cache:
+            self._cache[x.device] = torch.tensor(L_OF_SLOT, device=x.device)
+        return self._cache[x.device]
+
+
+_SLOT_L = _SlotIndex()
+#: Indicator of the scalar slot, ``[9]``.
+_SLOT0 = Constant(torch.eye(9, dtype=torch.float64)[0])
+
+
 class EquivariantLinear(nn.Module):
     """Channel mixing that acts per l (hence commutes with rotations), bias on scalars only.
 
@@ -140,15 +164,11 @@ class EquivariantLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x [N, c_in, K]`` → ``[N, c_out, K]`` with K in {1, 9}."""
-        W = self.weight
-        if x.shape[-1] == 1:
-            W9 = W[:1]
-        else:  # expand (not index) so that the backward pass is a cheap sum
-            ci, co = W.shape[1:]
-            W9 = torch.cat([W[:1], W[1:2].expand(3, ci, co), W[2:3].expand(5, ci, co)])
-        y = torch.einsum("nck,kcd->ndk", x, W9)
+        K = x.shape[-1]
+        W = self.weight[:1] if K == 1 else torch.index_select(self.weight, 0, _SLOT_L.like_index(x))
+        y = torch.einsum("nck,kcd->ndk", x, W)
         if self.bias is not None:
-            y = torch.cat([y[..., :1] + self.bias[:, None], y[..., 1:]], dim=-1)
+            y = y + self.bias[:, None] * _SLOT0.like(x)[:K]
         return y
 
 

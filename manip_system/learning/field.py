@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from manip_system.learning.encoder import (
+    _SLOT_L,
     EquivariantLinear,
     PointConv,
     RadialBasis,
@@ -41,10 +42,7 @@ from manip_system.learning.neighbors import farthest_point_sampling, radius
 
 def channel_gate(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
     """Scale every (channel, l) block of ``x [..., C, 9]`` by ``1 + g``, ``g [..., C, 3]`` (equivariant)."""
-    g = 1.0 + g
-    return torch.cat(
-        [x[..., :1] * g[..., :1], x[..., 1:4] * g[..., 1:2], x[..., 4:] * g[..., 2:]], dim=-1
-    )
+    return x * (1.0 + torch.index_select(g, -1, _SLOT_L.like_index(g)))
 
 
 @dataclass

@@ -434,7 +434,7 @@ class ScoreModel(nn.Module):
         """Write the state dict and the config to a safetensors file."""
         from safetensors.torch import save_file
 
-        state = {k: v.detach().contiguous() for k, v in self.state_dict().items()}
+        state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         meta = {"format": _FORMAT, "config": json.dumps(to_dict(self.config))}
         save_file(state, str(path), metadata=meta)
 

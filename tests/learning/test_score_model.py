@@ -424,3 +424,15 @@ def test_config_validation_names_the_field():
         ScoreModelConfig, {"scale_points": [64, 16, 4], "grasp_radii": [0.02, 0.05]}
     )
     assert cfg.scale_points == (64, 16, 4) and cfg.grasp_radii == (0.02, 0.05)
+
+
+def test_bench_model_report():
+    from manip_system.learning.bench_model import run
+
+    report = run(TINY, repeats=1)
+    assert report["sizes"]["scene_points"] == 2000 and report["sizes"]["grasp_points"] == 300
+    assert report["sizes"]["scale_nodes"] == [16, 8, 4]
+    for key in ("encode_scene", "score_16", "train_step_20"):
+        assert 0 < report["times_s"][key] < 60
+    assert report["parameters"] == ScoreModel(TINY).num_parameters()
+    assert report["config"]["scale_points"] == [16, 8, 4]
