@@ -145,7 +145,7 @@ def test_default_config_float32_equivariance_2k_points():
 
 
 def test_equivariance_check_detects_a_broken_law(clouds, poses):
-    class Broken:  # the score of a model that forgets the orbital term of the right law
+    class Broken:  # adds a fixed vector to s_v: still left-invariant, no longer right-equivariant
         def __init__(self, model):
             self.model, self.dtype = model, model.dtype
 
@@ -154,16 +154,14 @@ def test_equivariance_check_detects_a_broken_law(clouds, poses):
 
         def score(self, X, t, enc, grasp):
             s_omega, s_v = self.model.score(X, t, enc, grasp)
-            return s_omega - torch.linalg.cross(X[:, :3, 3], s_v, dim=-1), s_v
+            return s_omega, s_v + torch.tensor([0.0, 0.0, 1.0], dtype=s_v.dtype)
 
-    errors = bi_equivariance_errors(
-        Broken(_model()), *clouds, *poses, generator=torch.Generator().manual_seed(0)
-    )
-    assert errors["right"] > 1e-3 or errors["left"] > 1e-3
+    broken = Broken(_model())
+    gen = torch.Generator().manual_seed(0)
+    errors = bi_equivariance_errors(broken, *clouds, *poses, n_trials=1, generator=gen)
+    assert errors["right"] > 1e-3 and errors["left"] < 1e-9
     with pytest.raises(AssertionError, match="not bi-equivariant"):
-        assert_bi_equivariant(
-            Broken(_model()), *clouds, *poses, generator=torch.Generator().manual_seed(0)
-        )
+        assert_bi_equivariant(broken, *clouds, *poses, n_trials=1, generator=gen)
 
 
 def test_point_order_invariance(clouds, poses):
