@@ -58,13 +58,22 @@ def farthest_point_sampling(
         start = int(torch.randint(N, (1,), generator=generator).item())
     out = np.empty(m, dtype=np.int64)
     d = np.full(N, np.inf)
+    x, y, z = (np.ascontiguousarray(p[:, c]) for c in range(3))
+    t, t2 = np.empty(N), np.empty(N)
     i = start
-    for k in range(m):
+    for k in range(m):  # in-place per-coordinate arithmetic: no temporaries in the loop
         out[k] = i
-        diff = p - p[i]
-        np.minimum(d, np.einsum("ij,ij->i", diff, diff), out=d)
+        np.subtract(x, x[i], out=t)
+        np.multiply(t, t, out=t)
+        np.subtract(y, y[i], out=t2)
+        np.multiply(t2, t2, out=t2)
+        t += t2
+        np.subtract(z, z[i], out=t2)
+        np.multiply(t2, t2, out=t2)
+        t += t2
+        np.minimum(d, t, out=d)
         d[i] = -1.0  # never pick a chosen point again, even among coincident ones
-        i = int(np.argmax(d))
+        i = int(d.argmax())
     return torch.from_numpy(out).to(xyz.device)
 
 
