@@ -218,7 +218,7 @@ def _pick_and_place(
         X_WO_start, runner.X_WO(obj_name), X_GO_grasp, X_GO_now, min_lift=LIFT_HEIGHT - 0.02
     )
     out.pick_success = check.ok
-    out.info["pick_check"] = check.reason
+    out.info["pick_check"] = {"reason": check.reason, **check.values}
     if not check.ok:
         out.reason = f"pick failed: {check.reason}"
         return
@@ -253,6 +253,6 @@ def _pick_and_place(
         X_WS = runner.X_WO(target_name) @ tray.X_OS
         check = success.bottle_upright_on_tray(runner.X_WO(obj_name), X_WS, tuple(tray.inner_half_extents))
     out.place_success = check.ok
-    out.info["place_check"] = check.reason
+    out.info["place_check"] = {"reason": check.reason, **check.values}
     out.success = out.pick_success and out.place_success
     out.reason = "success" if out.success else f"place failed: {check.reason}"

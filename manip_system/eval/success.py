@@ -7,7 +7,7 @@ place (bottle): the bottle stands within a tilt bound of upright, on the tray, i
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import QueryObject, SceneGraphInspector
@@ -19,10 +19,11 @@ from manip_system.sim.conversions import to_matrix
 
 @dataclass(frozen=True)
 class Check:
-    """The outcome of one criterion: ``ok`` and a short human-readable ``reason``."""
+    """The outcome of one criterion: ``ok``, a short human-readable ``reason`` and the measured values."""
 
     ok: bool
     reason: str
+    values: dict = field(default_factory=dict)
 
     def __bool__(self) -> bool:
         return self.ok
@@ -66,11 +67,12 @@ def lifted_and_held(
     """Pick criterion: the object rose ``min_lift`` and moved < ``max_slip`` relative to G."""
     lift = float(X_WO_now[2, 3] - X_WO_start[2, 3])
     slip = float(np.linalg.norm(X_GO_now[:3, 3] - X_GO_grasp[:3, 3]))
+    values = {"lift_m": lift, "slip_m": slip}
     if lift < min_lift:
-        return Check(False, f"object lifted {lift * 100:.1f} cm < {min_lift * 100:.0f} cm")
+        return Check(False, f"object lifted {lift * 100:.1f} cm < {min_lift * 100:.0f} cm", values)
     if slip > max_slip:
-        return Check(False, f"object slipped {slip * 100:.1f} cm in the gripper")
-    return Check(True, f"lifted {lift * 100:.1f} cm, slip {slip * 1000:.1f} mm")
+        return Check(False, f"object slipped {slip * 100:.1f} cm in the gripper", values)
+    return Check(True, f"lifted {lift * 100:.1f} cm, slip {slip * 1000:.1f} mm", values)
 
 
 def mug_hangs(
@@ -78,14 +80,15 @@ def mug_hangs(
 ) -> Check:
     """Mug place criterion: the mug touches the hanger and not the table (or anything else on it)."""
     contacts = touching_models(plant, query, mug)
+    speed = float(np.linalg.norm(plant.GetVelocities(plant_context, mug)[3:]))
+    values = {"touching": sorted(contacts), "speed_m_s": speed}
     if hanger_name not in contacts:
-        return Check(False, f"mug does not touch the hanger (touches {sorted(contacts) or 'nothing'})")
+        return Check(False, f"mug does not touch the hanger (touches {sorted(contacts) or 'nothing'})", values)
     if "world" in contacts:
-        return Check(False, "mug touches the table")
-    v = plant.GetVelocities(plant_context, mug)
-    if np.linalg.norm(v[3:]) > 0.05:
-        return Check(False, f"mug still moving at {np.linalg.norm(v[3:]):.2f} m/s")
-    return Check(True, "mug hangs on the peg")
+        return Check(False, "mug touches the table", values)
+    if speed > 0.05:
+        return Check(False, f"mug still moving at {speed:.2f} m/s", values)
+    return Check(True, "mug hangs on the peg", values)
 
 
 def bottle_upright_on_tray(
@@ -105,10 +108,11 @@ def bottle_upright_on_tray(
     """
     tilt = float(np.degrees(np.arccos(np.clip(X_WO[2, 2], -1.0, 1.0))))
     p_TO = np.linalg.solve(X_WT, np.append(X_WO[:3, 3], 1.0))[:3]
+    values = {"tilt_deg": tilt, "p_TO": [float(v) for v in p_TO]}
     if tilt > max_tilt_deg:
-        return Check(False, f"bottle tilted {tilt:.0f} deg from upright")
+        return Check(False, f"bottle tilted {tilt:.0f} deg from upright", values)
     if abs(p_TO[0]) > tray_half_extent[0] or abs(p_TO[1]) > tray_half_extent[1]:
-        return Check(False, f"bottle base outside the tray at ({p_TO[0]:.3f}, {p_TO[1]:.3f}) m")
+        return Check(False, f"bottle base outside the tray at ({p_TO[0]:.3f}, {p_TO[1]:.3f}) m", values)
     if p_TO[2] > max_height_above or p_TO[2] < -0.01:
-        return Check(False, f"bottle base {p_TO[2] * 100:.1f} cm from the tray surface")
-    return Check(True, f"upright within {tilt:.1f} deg on the tray")
+        return Check(False, f"bottle base {p_TO[2] * 100:.1f} cm from the tray surface", values)
+    return Check(True, f"upright within {tilt:.1f} deg on the tray", values)

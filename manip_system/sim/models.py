@@ -63,9 +63,11 @@ WSG_JOINTS = ("left_finger_sliding_joint", "right_finger_sliding_joint")
 PAD_HYDROELASTIC_MODULUS = 1.0e6  # Pa
 PAD_DISSIPATION = 2.0  # s/m, Hunt-Crossley
 PAD_FRICTION = 1.0
-#: Pad box (x, y, z) and centre in each finger's frame (the fingertip's inner face).
-PAD_SIZE = (0.003, 0.02, 0.02)
-PAD_CENTRE_F = (-0.0075, 0.031, 0.0)
+#: Pad box (x, y, z) and centre in each finger's frame, on the fingertip's inner face. The pads are
+#: 5 mm thick so that their faces nearly meet (1 mm apart) when the fingers are closed: a thin mug
+#: wall is then squeezed before the fingers reach their closed position.
+PAD_SIZE = (0.005, 0.02, 0.02)
+PAD_CENTRE_F = (-0.0085, 0.031, 0.0)
 
 _DRAKE_NS = "http://drake.mit.edu"
 ET.register_namespace("drake", _DRAKE_NS)
