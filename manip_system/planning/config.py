@@ -35,6 +35,8 @@ class PlannerConfig:
             of the grasp pose (the object still touches its support).
         place_contact_zone: nor within this distance [m] of the place pose on the final placing motion
             (the object meets its target there).
+        try_flipped_place: when a place pose fails, try it turned 180° about z_G (the WSG's fingers
+            are interchangeable, so it is the same grasp).
         seed: seed of the random IK seeds.
     """
 
@@ -58,6 +60,7 @@ class PlannerConfig:
     held_object_radius: float = 0.01
     lift_contact_zone: float = 0.03
     place_contact_zone: float = 0.105
+    try_flipped_place: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:

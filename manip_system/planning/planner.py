@@ -333,8 +333,37 @@ class Planner:
                 pre-place pose is ``config.preplace_offset`` back along it. None: ``config.place_approach``.
 
         Returns:
-            A :class:`Plan` or a typed :class:`Rejection`.
+            A :class:`Plan` or a typed :class:`Rejection`. When the pose fails and
+            ``config.try_flipped_place`` is set, the same grasp turned 180° about z_G is tried (the plan's
+            key poses then refer to the turned pose and ``info["flipped"]`` is True).
         """
+        X_WG = validate_pose(X_WG)
+        kw = dict(held_object_xyz_G=held_object_xyz_G, cloud_xyz_W=cloud_xyz_W, cloud=cloud, opening=opening,
+                  approach_W=approach_W)
+        first = self._plan_place_once(X_WG, q_current, **kw)
+        if isinstance(first, Plan) or not self.config.try_flipped_place:
+            return first
+        # The WSG is symmetric about z_G: the same physical grasp, turned 180°, may be reachable.
+        F = np.diag([-1.0, -1.0, 1.0, 1.0])
+        if held_object_xyz_G is not None and len(held_object_xyz_G):
+            kw["held_object_xyz_G"] = np.asarray(held_object_xyz_G, dtype=np.float64) @ F[:3, :3]
+        second = self._plan_place_once(X_WG @ F, q_current, **kw)
+        if isinstance(second, Plan):
+            second.info["flipped"] = True
+            return second
+        return first
+
+    def _plan_place_once(
+        self,
+        X_WG: np.ndarray,
+        q_current: np.ndarray,
+        *,
+        held_object_xyz_G: np.ndarray | None,
+        cloud_xyz_W: np.ndarray | None,
+        cloud: ObstacleCloud | None,
+        opening: float | None,
+        approach_W: np.ndarray | None,
+    ) -> Plan | Rejection:
         t0 = time.perf_counter()
         X_WG = validate_pose(X_WG)
         q0 = _as_q(q_current)

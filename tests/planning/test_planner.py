@@ -166,3 +166,30 @@ def test_opening_is_commanded_and_validated(fresh_planner, q_start):
     assert plan.gripper[0].width == 0.04
     with pytest.raises(ValueError, match="opening"):
         fresh_planner.plan_pick(grasp(0.6, -0.1, 0.1), q_start, opening=0.5)
+
+
+def test_failed_place_pose_is_retried_turned_180(planner, q_start):
+    """The flip wrapper: a rejected place pose is retried as X_WG Rz(pi) with the held points turned."""
+    from manip_system.planning.planner import Planner
+    from manip_system.planning.plans import Rejection
+
+    X = grasp(0.5, 0.1, 0.15, 0.3)
+    calls = []
+
+    class OnlyFlipped(Planner):
+        def _plan_place_once(self, X_WG, q_current, **kw):
+            calls.append((X_WG.copy(), kw["held_object_xyz_G"]))
+            if np.allclose(X_WG, X):  # pretend the unturned pose is beyond the wrist limit
+                return Rejection(RejectReason.JOINT_LIMIT, "place", "test")
+            return super()._plan_place_once(X_WG, q_current, **kw)
+
+    flipper = OnlyFlipped(planner.model)
+    held = np.array([[0.01, 0.02, 0.03]])
+    plan = flipper.plan_place(X, q_start, held_object_xyz_G=held)
+    assert isinstance(plan, Plan) and plan.info["flipped"] is True
+    assert len(calls) == 2
+    np.testing.assert_allclose(calls[1][0], X @ np.diag([-1.0, -1.0, 1.0, 1.0]))
+    np.testing.assert_allclose(calls[1][1], [[-0.01, -0.02, 0.03]])
+    X_got = planner.model.X_WG(plan.key_pose("place").q)
+    np.testing.assert_allclose(X_got[:3, 0], -X[:3, 0], atol=3e-3)  # closing axis turned, same approach
+    np.testing.assert_allclose(X_got[:3, 2], X[:3, 2], atol=3e-3)
