@@ -35,6 +35,8 @@ class PlannerConfig:
             of the grasp pose (the object still touches its support).
         place_contact_zone: nor within this distance [m] of the place pose on the final placing motion
             (the object meets its target there).
+        use_trajopt: when straight segments and via poses are blocked, try one curved path from
+            Drake's KinematicTrajectoryOptimization (fixtures only in the optimisation; then checked).
         try_flipped_place: when a place pose fails, try it turned 180° about z_G (the WSG's fingers
             are interchangeable, so it is the same grasp).
         seed: seed of the random IK seeds.
@@ -60,6 +62,7 @@ class PlannerConfig:
     held_object_radius: float = 0.01
     lift_contact_zone: float = 0.03
     place_contact_zone: float = 0.105
+    use_trajopt: bool = True
     try_flipped_place: bool = True
     seed: int = 0
 

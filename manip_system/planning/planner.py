@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 from manip_system.planning.collision import CollisionModel, ObstacleCloud, points_in_box
 from manip_system.planning.ik import IkResult, IkSolver, RejectReason
 from manip_system.planning.limits import JointLimits, iiwa14_limits
-from manip_system.planning.paths import PathCheck, check_path
+from manip_system.planning.paths import PathCheck, check_path, optimize_path
 from manip_system.planning.plans import (
     FilterResult,
     GripperAction,
@@ -143,7 +143,8 @@ class Planner:
     def _transit(self, name: str, q_a: np.ndarray, q_b: np.ndarray, cloud, goal_vias: tuple = (),
                  **kw) -> list | Rejection:
         """Free joint waypoint lists from q_a to q_b: straight if possible, else via raised poses, else
-        via the poses ``goal_vias`` ([4, 4] X_WG, e.g. further back along a placing motion)."""
+        via the poses ``goal_vias`` ([4, 4] X_WG, e.g. further back along a placing motion), else one
+        curved path from KinematicTrajectoryOptimization (``config.use_trajopt``)."""
         first = self._segment_check(name, np.stack([q_a, q_b]), cloud, **kw)
         if isinstance(first, PathCheck):
             return [(np.stack([q_a, q_b]), first)]
@@ -177,12 +178,20 @@ class Planner:
             via = solve(X_v, q_b)
             if via is None:
                 continue
-            for chain in ([q_a, via, q_b], [q_a, raised_a.get(DETOUR_HEIGHTS[0]), via, q_b]):
+            low = raised_a.get(DETOUR_HEIGHTS[0]) if DETOUR_HEIGHTS else None
+            for chain in ([q_a, via, q_b], [q_a, low, via, q_b]):
                 if any(q is None for q in chain):
                     continue
                 legs = legs_of(chain)
                 if legs:
                     return legs
+        if self.config.use_trajopt:
+            wp = optimize_path(self.model, q_a, q_b, width=kw.get("width"),
+                               q_guess_mid=raised_a.get(DETOUR_HEIGHTS[0]) if DETOUR_HEIGHTS else None)
+            if wp is not None:
+                chk = self._segment_check(name, wp, cloud, **kw)
+                if isinstance(chk, PathCheck):
+                    return [(wp, chk)]
         return first
 
     def _assemble(self, stage: str, keys: list[KeyPose], legs: list, actions: list, held: np.ndarray,

@@ -74,6 +74,25 @@ def _evaluate(spline: CubicSpline, grid: tuple, ts: np.ndarray) -> tuple[np.ndar
     return spline(s), dq * sd[:, None], ddq * (sd * sd)[:, None] + dq * sdd[:, None]
 
 
+def path_spline(waypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, CubicSpline]:
+    """The geometric path through joint waypoints, as used by both timing and collision checking.
+
+    Args:
+        waypoints: ``[K, n]`` rad (consecutive duplicates are dropped).
+
+    Returns:
+        (kept waypoints ``[K', n]``, path parameter at each ``[K']`` (cumulative joint-space length),
+        the cubic spline q(s): clamped for K' > 2, the straight line for K' = 2).
+    """
+    wp = np.asarray(waypoints, dtype=np.float64)
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(wp, axis=0), axis=1) > 1e-9])
+    wp = wp[keep]
+    ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))])
+    if len(wp) < 2:
+        return wp, ss, None
+    return wp, ss, CubicSpline(ss, wp, bc_type="clamped" if len(wp) > 2 else "not-a-knot")
+
+
 def time_parameterize(
     waypoints: np.ndarray, limits: JointLimits, speed_fraction: float = 1.0, *, grid_points: int = 100
 ) -> TimedPath:
@@ -97,15 +116,11 @@ def time_parameterize(
         raise ValueError(f"waypoints must be [K, {limits.num_joints}], got shape {wp.shape}")
     if not np.all(np.isfinite(wp)):
         raise ValueError("waypoints contain NaN or infinite values")
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(wp, axis=0), axis=1) > 1e-9])
-    wp = wp[keep]
+    wp, ss, spline = path_spline(wp)
     lim = limits.scaled(speed_fraction)
-    if len(wp) < 2:
+    if spline is None:
         return TimedPath(wp, 0.0, 1.0)
-    # Path parameter: cumulative joint-space length (well-conditioned for toppra).
-    ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))])
-    bc = "clamped" if len(wp) > 2 else "not-a-knot"
-    path = toppra.SplineInterpolator(ss, wp, bc_type=bc)
+    path = toppra.SplineInterpolator(ss, wp, bc_type="clamped" if len(wp) > 2 else "not-a-knot")
     constraints = [
         toppra.constraint.JointVelocityConstraint(np.stack([-lim.velocity, lim.velocity], 1)),
         toppra.constraint.JointAccelerationConstraint(np.stack([-lim.acceleration, lim.acceleration], 1)),
@@ -123,7 +138,6 @@ def time_parameterize(
     sdd_i = 0.5 * (sd_i[1:] ** 2 - sd_i[:-1] ** 2) / ds
     t_i = np.concatenate([[0.0], np.cumsum(2.0 * ds / (sd_i[:-1] + sd_i[1:]))])
     grid = (t_i, s_i, sd_i, sdd_i)
-    spline = CubicSpline(ss, wp, bc_type=bc)
     t_end = float(t_i[-1])
     _, qd, qdd = _evaluate(spline, grid, np.arange(0.0, t_end, VERIFY_DT))
     ratio_v = np.max(np.abs(qd) / lim.velocity)
