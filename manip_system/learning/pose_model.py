@@ -1,0 +1,190 @@
+"""The pose-proposal model of one task stage: a trained score model plus a sampler and a ranking.
+
+API (fixed, issue 6)::
+
+    model = PoseModel.load("models/checkpoints/mug_on_hanger_pick.pt")
+    proposals = model.propose(scene, grasp, num_samples=10, seed=0)   # core PointClouds, metres
+    proposals.X_WG      # [10, 4, 4] float64, best first
+    proposals.scores    # [10], non-increasing (see manip_system.learning.sampler, "Ranking")
+
+``scene`` is the observed scene cloud O_s in the world frame W, ``grasp`` the grasp cloud O_e in the
+gripper frame G (:mod:`manip_system.core.frames`). The sampler is :data:`~manip_system.learning.
+sampler.FAST` unless another :class:`~manip_system.learning.sampler.SamplerConfig` is given (for
+example :data:`~manip_system.learning.sampler.FULL`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from manip_system.core import types as core_types
+from manip_system.learning.checkpoint import load_checkpoint
+from manip_system.learning.dataset import STAGES
+from manip_system.learning.diffusion import KernelConfig
+from manip_system.learning.pointcloud import PointCloud
+from manip_system.learning.sampler import FAST, SamplerConfig, ScoreFunction, sample_poses
+from manip_system.learning.score_model import ScoreModel
+from manip_system.learning.train import config_from_dict
+
+
+def _check_cloud(cloud: object, name: str, frame: str) -> core_types.PointCloud:
+    if not isinstance(cloud, core_types.PointCloud):
+        raise ValueError(
+            f"{name} must be a manip_system.core.types.PointCloud, got {type(cloud).__name__}"
+        )
+    if len(cloud) == 0:
+        raise ValueError(f"{name} cloud is empty (need at least 1 point)")
+    if cloud.frame != frame:
+        raise ValueError(f"{name} cloud must be in frame {frame!r}, got {cloud.frame!r}")
+    xyz, rgb = np.asarray(cloud.xyz), np.asarray(cloud.rgb)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or rgb.shape != xyz.shape:
+        raise ValueError(
+            f"{name} must have xyz and rgb of shape [N, 3], got {xyz.shape}, {rgb.shape}"
+        )
+    if not np.all(np.isfinite(xyz)):
+        raise ValueError(f"{name}.xyz contains NaN or infinite coordinates")
+    if not np.all(np.isfinite(rgb)) or rgb.min() < 0 or rgb.max() > 1:
+        raise ValueError(f"{name}.rgb must be finite and in [0, 1]")
+    return cloud
+
+
+class PoseModel:
+    """Proposes ranked gripper poses X_WG for one stage of one task.
+
+    Args:
+        model: the score model (a :class:`~manip_system.learning.score_model.ScoreModel`, or any
+            object with its ``encode_scene``/``encode_grasp``/``score`` methods, ``dtype`` and
+            ``device``).
+        stage: "pick" or "place".
+        task: task name.
+        kernel: the diffusion kernel the model was trained with.
+        sampler: the sampler settings (default :data:`~manip_system.learning.sampler.FAST`).
+        info: JSON-ready facts about the model (checkpoint path, step, fingerprint, ...).
+    """
+
+    def __init__(
+        self,
+        model: ScoreFunction,
+        *,
+        stage: str,
+        task: str,
+        kernel: KernelConfig | None = None,
+        sampler: SamplerConfig = FAST,
+        info: dict | None = None,
+    ) -> None:
+        if stage not in STAGES:
+            raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
+        if not isinstance(sampler, SamplerConfig):
+            raise ValueError(f"sampler must be a SamplerConfig, got {type(sampler).__name__}")
+        self.model = model
+        self.stage = stage
+        self.task = task
+        self.kernel = kernel or KernelConfig()
+        self.sampler = sampler
+        self.info = dict(info or {})
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        *,
+        device: str | torch.device = "cpu",
+        sampler: SamplerConfig = FAST,
+    ) -> PoseModel:
+        """Load a checkpoint written by :func:`manip_system.learning.train.train`.
+
+        Args:
+            path: the checkpoint file (read with ``weights_only=True``: no code runs).
+            device: "cpu" (default) or "cuda".
+            sampler: sampler settings.
+
+        Raises:
+            ValueError: naming the file, for a missing, corrupt or incompatible checkpoint.
+        """
+        ckpt = load_checkpoint(path)
+        try:
+            cfg = config_from_dict(ckpt.config)
+        except ValueError as e:
+            raise ValueError(f"{path}: checkpoint config does not load: {e}") from e
+        dtype = next(iter(ckpt.model.values())).dtype if ckpt.model else torch.float32
+        model = ScoreModel(cfg.model, dtype=dtype)
+        try:
+            model.load_state_dict(ckpt.model)
+        except RuntimeError as e:
+            raise ValueError(f"{path}: weights do not fit the saved model config: {e}") from e
+        model.to(device).eval()
+        info = {
+            "checkpoint": str(path),
+            "step": ckpt.step,
+            "fingerprint": ckpt.fingerprint,
+            "final_loss": (ckpt.train_state.get("ema_losses") or [None])[-1],
+        }
+        return cls(
+            model,
+            stage=ckpt.stage,
+            task=ckpt.task,
+            kernel=cfg.diffusion.kernel,
+            sampler=sampler,
+            info=info,
+        )
+
+    @property
+    def device(self) -> torch.device:
+        return torch.device(self.model.device)
+
+    def with_sampler(self, sampler: SamplerConfig) -> PoseModel:
+        """The same model with other sampler settings (e.g. :data:`~manip_system.learning.sampler.FULL`)."""
+        return PoseModel(
+            self.model,
+            stage=self.stage,
+            task=self.task,
+            kernel=self.kernel,
+            sampler=sampler,
+            info=self.info,
+        )
+
+    def propose(
+        self,
+        scene: core_types.PointCloud,
+        grasp: core_types.PointCloud,
+        num_samples: int = 10,
+        seed: int = 0,
+    ) -> core_types.PoseProposals:
+        """Sample, rank and return ``num_samples`` candidate poses of G in W, best first.
+
+        Args:
+            scene: scene cloud O_s in W (``frame == "W"``), metres, N >= 1.
+            grasp: grasp cloud O_e in G (``frame == "G"``), metres, M >= 1.
+            num_samples: K, the number of candidates returned (>= 1).
+            seed: the same seed gives the same proposals.
+
+        Returns:
+            :class:`~manip_system.core.types.PoseProposals` with ``X_WG [K, 4, 4]`` (float64,
+            metres), ``scores [K]`` non-increasing, ``stage`` and ``info`` (sampler, timings,
+            number of distinct modes found).
+
+        Raises:
+            ValueError: empty clouds, NaN or infinite coordinates, colours outside [0, 1], wrong
+                frames, or a bad ``num_samples``/``seed``.
+        """
+        _check_cloud(scene, "scene", "W")
+        _check_cloud(grasp, "grasp", "G")
+        if (
+            isinstance(num_samples, bool)
+            or not isinstance(num_samples, (int, np.integer))
+            or num_samples < 1
+        ):
+            raise ValueError(f"num_samples must be an integer >= 1, got {num_samples!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        dtype, device = self.model.dtype, self.model.device
+        scene_t = PointCloud.from_numpy(scene, dtype=dtype, device=device)
+        grasp_t = PointCloud.from_numpy(grasp, dtype=dtype, device=device)
+        X, scores, info = sample_poses(
+            self.model, scene_t, grasp_t, int(num_samples), self.sampler, self.kernel, int(seed)
+        )
+        info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
+        return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)

@@ -1,0 +1,429 @@
+"""Sampling gripper poses from a score model: annealed Langevin dynamics on SE(3), and ranking.
+
+Sampler. ``P`` particles start from broad noise: rotations uniform (Haar), positions of G uniform in
+the scene cloud's axis-aligned bounding box grown by :attr:`SamplerConfig.init_margin`. At each
+time ``t`` of the decreasing schedule (:class:`~manip_system.learning.schedules.SamplerStage`,
+t ≈ 1 → 0.01) every particle moves in its body frame,
+
+    X ← X · exp(ξ),   ξ_ω = a_ω s_ω + √(2 a_ω) z_ω,   ξ_v = a_v s_v + √(2 a_v) z_v,
+
+with ``(s_ω, s_v)`` the model's body-frame score at t, ``z ~ N(0, I)`` and step sizes preconditioned
+by the kernel's own spread at t: ``a_ω = λ · 2ε(t)`` (IGSO(3) per-axis variance, rad²) and
+``a_v = λ · σ(t)²`` (m²), ``λ = step_scale``. The drifts are clipped to ``max_rotation_step`` rad
+and ``max_translation_steps · σ(t)`` m (a safety net against wild scores far from the data). A last
+noise-free stage takes ``final_steps`` gradient steps at the last time. One scene encoding and one
+grasp encoding serve every step and every particle (a batched ``score`` call per step).
+
+Two schedules are provided: :data:`FAST` (40 annealed steps + 10 noise-free, the default of
+:class:`~manip_system.learning.pose_model.PoseModel`) and :data:`FULL` (500 + 50, the reference's
+annealed Langevin); :func:`compare_samplers` measures one against the other.
+
+Ranking. The ranking score of a sample is the density of its cluster: the fraction of all samples
+within ``cluster_translation`` (1 cm) and ``cluster_rotation_deg`` (5°) of it (itself included),
+plus a tie-breaker below one sample's share, ``1e-3 / (1 + r)``, where r is the variance-weighted
+magnitude of the final score ``√t (|s_ω|² + (0.01 m · |s_v|)²)^{1/2}`` (a sample at a mode has a
+small score). Samples are then taken greedily by that score, skipping any within the cluster
+tolerance of one already taken (one representative per mode); when fewer than K modes exist, the
+skipped samples follow with their score minus 1 (so scores ≤ 0 mark duplicates of a better one).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from manip_system.learning import se3
+from manip_system.learning.diffusion import KernelConfig
+from manip_system.learning.pointcloud import PointCloud
+from manip_system.learning.schedules import SamplerStage, sampler_schedule
+
+Tensor = torch.Tensor
+
+
+class ScoreFunction(Protocol):
+    """What the sampler needs from a model (:class:`~manip_system.learning.score_model.ScoreModel`)."""
+
+    dtype: torch.dtype
+    device: torch.device
+
+    def encode_scene(self, scene: PointCloud) -> object: ...
+
+    def encode_grasp(self, grasp: PointCloud) -> object: ...
+
+    def score(
+        self, X: Tensor, t: Tensor, encoding: object, grasp: object
+    ) -> tuple[Tensor, Tensor]: ...
+
+
+def _fast_stages() -> tuple[SamplerStage, ...]:
+    return (SamplerStage(t_start=1.0, t_end=0.01, n_steps=40),)
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """Annealed Langevin schedule and ranking settings.
+
+    Attributes:
+        stages: the decreasing time schedule (consecutive stages).
+        step_scale: λ, the step as a fraction of the kernel variance at t (0 < λ <= 1).
+        noise_scale: multiplies the Langevin noise (1 = exact Langevin; < 1 = lower temperature).
+        final_steps: noise-free steps at the last time (0 disables the stage).
+        final_step_scale: λ of the noise-free stage.
+        num_particles: samples drawn per call (at least the number of candidates asked for).
+        init_margin: growth of the scene's bounding box for the initial positions [m].
+        max_rotation_step: clip on the rotational drift per step [rad].
+        max_translation_steps: clip on the translational drift per step, in units of σ(t).
+        cluster_translation: ranking cluster radius in translation [m].
+        cluster_rotation_deg: ranking cluster radius in rotation [degrees].
+    """
+
+    stages: tuple[SamplerStage, ...] = field(default_factory=_fast_stages)
+    step_scale: float = 0.5
+    noise_scale: float = 1.0
+    final_steps: int = 10
+    final_step_scale: float = 0.5
+    num_particles: int = 32
+    init_margin: float = 0.05
+    max_rotation_step: float = 0.5
+    max_translation_steps: float = 3.0
+    cluster_translation: float = 0.01
+    cluster_rotation_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        if len(self.stages) == 0 or not all(isinstance(s, SamplerStage) for s in self.stages):
+            raise ValueError("SamplerConfig.stages must hold at least one SamplerStage")
+        sampler_schedule(self.stages)  # validates the order of the stages
+        for name in ("step_scale", "final_step_scale"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0 < v <= 1:
+                raise ValueError(f"SamplerConfig.{name} must be in (0, 1], got {v!r}")
+        for name in (
+            "noise_scale",
+            "init_margin",
+            "max_rotation_step",
+            "max_translation_steps",
+            "cluster_translation",
+            "cluster_rotation_deg",
+        ):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or v < 0 or (v == 0 and name not in ("noise_scale", "init_margin")):
+                raise ValueError(f"SamplerConfig.{name} must be a finite number > 0, got {v!r}")
+        for name, lo in (("final_steps", 0), ("num_particles", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"SamplerConfig.{name} must be an integer >= {lo}, got {v!r}")
+
+    @property
+    def t_end(self) -> float:
+        return float(self.stages[-1].t_end)
+
+    @property
+    def num_evaluations(self) -> int:
+        """Score evaluations per call (each batched over the particles)."""
+        return sum(s.n_steps for s in self.stages) + self.final_steps
+
+
+#: Default: 40 annealed steps from t = 1 to 0.01 and 10 noise-free steps.
+FAST = SamplerConfig()
+#: The full schedule: 500 annealed steps (λ = 0.1) and 50 noise-free steps.
+FULL = SamplerConfig(
+    stages=(SamplerStage(t_start=1.0, t_end=0.01, n_steps=500),), step_scale=0.1, final_steps=50
+)
+
+
+def initial_poses(scene_xyz: Tensor, n: int, margin: float, generator: torch.Generator) -> Tensor:
+    """Broad initial noise: ``[n, 4, 4]`` float64 poses, rotations uniform, positions uniform in
+    the scene's bounding box grown by ``margin`` [m]. Draws: rotations, then positions (CPU)."""
+    xyz = scene_xyz.detach().to("cpu", torch.float64)
+    lo, hi = xyz.amin(0) - margin, xyz.amax(0) + margin
+    R = se3.random_rotation(n, generator=generator, dtype=torch.float64, device="cpu")
+    u = torch.rand(n, 3, generator=generator, dtype=torch.float64)
+    return se3.make_pose(R, lo + u * (hi - lo))
+
+
+def _clip(x: Tensor, limit: Tensor | float) -> Tensor:
+    norm = torch.linalg.vector_norm(x, dim=-1, keepdim=True)
+    lim = torch.as_tensor(limit, dtype=x.dtype)
+    return x * torch.clamp(lim / norm.clamp_min(1e-30), max=1.0)
+
+
+@torch.no_grad()
+def langevin(
+    model: ScoreFunction,
+    encoding: object,
+    grasp: object,
+    X: Tensor,
+    config: SamplerConfig,
+    kernel: KernelConfig,
+    generator: torch.Generator,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Run the annealed Langevin schedule from poses ``X [P, 4, 4]`` (float64, CPU).
+
+    Args:
+        model: the score model (or a stand-in with the same ``score``).
+        encoding: ``model.encode_scene`` of the scene (reused for every step).
+        grasp: ``model.encode_grasp`` of the grasp cloud (reused for every step).
+        X: initial poses; not modified.
+        config: the schedule.
+        kernel: the training kernel (ε(t), σ(t)).
+        generator: CPU generator for the Langevin noise.
+
+    Returns:
+        ``(X [P, 4, 4] float64, s_omega [P, 3], s_v [P, 3])``: final poses and the last score.
+    """
+    X = X.to(torch.float64).clone()
+    P = X.shape[0]
+    dev, dt = model.device, model.dtype
+
+    def step(t: float, lam: float, noise: float) -> tuple[Tensor, Tensor]:
+        nonlocal X
+        tt = torch.full((P,), t, dtype=torch.float64)
+        s_w, s_v = model.score(X.to(dev, dt), tt.to(dev, dt), encoding, grasp)
+        s_w, s_v = s_w.detach().to("cpu", torch.float64), s_v.detach().to("cpu", torch.float64)
+        a_w = lam * 2 * float(kernel.eps(torch.tensor(t)))
+        sig = float(kernel.sigma(torch.tensor(t)))
+        a_v = lam * sig**2
+        xi_w = _clip(a_w * s_w, config.max_rotation_step)
+        xi_v = _clip(a_v * s_v, config.max_translation_steps * sig)
+        if noise > 0:
+            z = torch.randn(P, 6, generator=generator, dtype=torch.float64)
+            xi_w = xi_w + noise * math.sqrt(2 * a_w) * z[:, :3]
+            xi_v = xi_v + noise * math.sqrt(2 * a_v) * z[:, 3:]
+        X = X @ se3.se3_exp(torch.cat((xi_w, xi_v), dim=-1))
+        return s_w, s_v
+
+    s_w = s_v = torch.zeros(P, 3, dtype=torch.float64)
+    for times in sampler_schedule(config.stages):
+        for t in times.tolist():
+            s_w, s_v = step(t, config.step_scale, config.noise_scale)
+    for _ in range(config.final_steps):
+        s_w, s_v = step(config.t_end, config.final_step_scale, 0.0)
+    # re-orthonormalise the rotations (float64 drift over hundreds of products is ~1e-14)
+    U, _, Vh = torch.linalg.svd(X[:, :3, :3])
+    X[:, :3, :3] = U @ Vh
+    return X, s_w, s_v
+
+
+def pairwise_close(X: Tensor, translation: float, rotation_rad: float) -> Tensor:
+    """``[P, P]`` bool: pose pairs within ``translation`` [m] and ``rotation_rad`` of each other."""
+    d_t = torch.cdist(X[:, :3, 3], X[:, :3, 3])
+    R = X[:, :3, :3]
+    cos = ((torch.einsum("aij,bij->ab", R, R) - 1) / 2).clamp(-1, 1)
+    return (d_t <= translation) & (torch.arccos(cos) <= rotation_rad)
+
+
+def rank(
+    X: Tensor, s_omega: Tensor, s_v: Tensor, t_end: float, k: int, config: SamplerConfig
+) -> tuple[Tensor, Tensor, dict]:
+    """Rank samples by cluster density (see the module docstring) and keep ``k``.
+
+    Args:
+        X: ``[P, 4, 4]`` samples (float64); s_omega, s_v: ``[P, 3]`` their last scores.
+        t_end: the time of the last score.
+        k: candidates to return (<= P).
+        config: cluster tolerances.
+
+    Returns:
+        ``(index [k] into X, scores [k] non-increasing, info)``; info has ``distinct`` (modes
+        found among the samples) and ``density`` (cluster fraction of the top candidate).
+    """
+    P = X.shape[0]
+    if not 1 <= k <= P:
+        raise ValueError(f"k must be in [1, {P}], got {k}")
+    close = pairwise_close(X, config.cluster_translation, math.radians(config.cluster_rotation_deg))
+    frac = close.sum(1).to(torch.float64) / P
+    r = math.sqrt(t_end) * torch.sqrt((s_omega**2).sum(-1) + (0.01**2) * (s_v**2).sum(-1))
+    score = frac + 1e-3 / (1 + r)
+    order = torch.argsort(score, descending=True, stable=True).tolist()
+    taken: list[int] = []
+    skipped: list[int] = []
+    for i in order:
+        (skipped if any(bool(close[i, j]) for j in taken) else taken).append(i)
+    distinct = len(taken)
+    idx = (taken + skipped)[:k]
+    out = torch.tensor(
+        [float(score[i]) - (1.0 if n >= distinct else 0.0) for n, i in enumerate(idx)]
+    )
+    return torch.tensor(idx), out, {"distinct": distinct, "density": float(frac[idx[0]])}
+
+
+def sample_poses(
+    model: ScoreFunction,
+    scene: PointCloud,
+    grasp: PointCloud,
+    k: int,
+    config: SamplerConfig,
+    kernel: KernelConfig,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Encode once, sample ``max(k, num_particles)`` poses, rank, and return the best ``k``.
+
+    Args:
+        model: the score model (or stand-in).
+        scene: scene cloud in W; grasp: grasp cloud in G (torch clouds).
+        k: candidates to return.
+        config: the sampler; kernel: the training kernel.
+        seed: seeds the initial poses and the Langevin noise.
+
+    Returns:
+        ``(X_WG [k, 4, 4] float64 numpy, scores [k] best first, info)`` with timings.
+    """
+    t0 = time.perf_counter()
+    gen = torch.Generator().manual_seed(int(seed))
+    P = max(int(k), config.num_particles)
+    with torch.no_grad():
+        enc = model.encode_scene(scene.to(model.device, model.dtype))
+        genc = model.encode_grasp(grasp.to(model.device, model.dtype))
+    t1 = time.perf_counter()
+    X0 = initial_poses(scene.xyz, P, config.init_margin, gen)
+    X, s_w, s_v = langevin(model, enc, genc, X0, config, kernel, gen)
+    idx, scores, info = rank(X, s_w, s_v, config.t_end, int(k), config)
+    t2 = time.perf_counter()
+    info.update(
+        num_particles=P,
+        num_evaluations=config.num_evaluations,
+        encode_seconds=t1 - t0,
+        sample_seconds=t2 - t1,
+        seconds=t2 - t0,
+    )
+    return X[idx].numpy(), scores.numpy(), info
+
+
+def accuracy(
+    X: np.ndarray, targets: np.ndarray, translation: float = 0.01, rotation_deg: float = 5.0
+) -> np.ndarray:
+    """``[K]`` bool: poses ``X [K, 4, 4]`` within the tolerances of any of ``targets [T, 4, 4]``."""
+    X, T = torch.as_tensor(X, dtype=torch.float64), torch.as_tensor(targets, dtype=torch.float64)
+    d_t = torch.cdist(X[:, :3, 3], T[:, :3, 3])
+    cos = ((torch.einsum("aij,bij->ab", X[:, :3, :3], T[:, :3, :3]) - 1) / 2).clamp(-1, 1)
+    ok = (d_t <= translation) & (torch.arccos(cos) <= math.radians(rotation_deg))
+    return ok.any(1).numpy()
+
+
+def _kabsch(A: Tensor, B: Tensor) -> Tensor:
+    """The rigid ``[4, 4]`` Δ minimising ``Σ |Δ·a_i − b_i|²`` for corresponding ``[N, 3]`` points."""
+    ca, cb = A.mean(0), B.mean(0)
+    H = (A - ca).T @ (B - cb)
+    U, _, Vh = torch.linalg.svd(H)
+    D = torch.eye(3, dtype=A.dtype)
+    D[2, 2] = torch.sign(torch.linalg.det(Vh.T @ U.T))
+    R = Vh.T @ D @ U.T
+    return se3.make_pose(R, cb - R @ ca)
+
+
+class AnalyticScore:
+    """Stand-in score model with an exact score: a mixture of SE(3) Gaussians attached to a scene.
+
+    The density at time t is ``Σ_k exp(−θ_k²/(2 s_r²) − |p − p_k|²/(2 s_p²))`` with θ_k the angle
+    of ``R_kᵀ R``, ``s_r² = rot_std² + 2ε(t)`` and ``s_p² = trans_std² + σ(t)²``: the modes blurred
+    by the kernel's spread. :meth:`encode_scene` finds the rigid motion of the given scene from the
+    reference scene (same points, same order, by Kabsch) and moves the modes with it, so the target
+    follows the scene like a bi-equivariant model's. The score is the autograd derivative of the log
+    density along ``X·exp(ξ)`` at ξ = 0 (body frame, (ω, v)). For sampler tests and benchmarks.
+
+    Args:
+        ref_scene_xyz: ``[N, 3]`` reference scene in W [m].
+        modes: ``[K, 4, 4]`` target poses X_WG in the reference scene.
+        rot_std: rotational width of each mode [rad].
+        trans_std: translational width of each mode [m].
+        kernel: the diffusion kernel whose ε(t), σ(t) blur the modes.
+    """
+
+    def __init__(
+        self,
+        ref_scene_xyz: Tensor,
+        modes: Tensor,
+        rot_std: float = 0.02,
+        trans_std: float = 0.002,
+        kernel: KernelConfig | None = None,
+    ) -> None:
+        self.ref = torch.as_tensor(ref_scene_xyz, dtype=torch.float64)
+        self.modes = se3.check_pose(torch.as_tensor(modes, dtype=torch.float64), name="modes")
+        if self.modes.ndim != 3:
+            raise ValueError(f"modes must be [K, 4, 4], got {list(self.modes.shape)}")
+        self.rot_std, self.trans_std = float(rot_std), float(trans_std)
+        self.kernel = kernel or KernelConfig()
+        self.dtype = torch.float64
+        self.device = torch.device("cpu")
+
+    def encode_scene(self, scene: PointCloud) -> Tensor:
+        """The modes ``[K, 4, 4]`` moved with the scene."""
+        xyz = scene.xyz.detach().to("cpu", torch.float64)
+        if xyz.shape != self.ref.shape:
+            raise ValueError(f"scene must have the reference's {list(self.ref.shape)} points")
+        return _kabsch(self.ref, xyz) @ self.modes
+
+    def encode_grasp(self, grasp: PointCloud) -> None:
+        """The grasp cloud plays no part in this target."""
+        return None
+
+    def log_density(self, X: Tensor, t: Tensor, modes: Tensor) -> Tensor:
+        """Unnormalised log density ``[B]`` at poses ``X [B, 4, 4]`` and times ``t [B]``."""
+        s_r2 = self.rot_std**2 + 2 * self.kernel.eps(t)
+        s_p2 = self.trans_std**2 + self.kernel.sigma(t) ** 2
+        R_rel = modes[None, :, :3, :3].transpose(-1, -2) @ X[:, None, :3, :3]
+        theta2 = (se3.so3_log(R_rel) ** 2).sum(-1)
+        d2 = ((X[:, None, :3, 3] - modes[None, :, :3, 3]) ** 2).sum(-1)
+        return torch.logsumexp(-theta2 / (2 * s_r2[:, None]) - d2 / (2 * s_p2[:, None]), dim=1)
+
+    def score(self, X: Tensor, t: Tensor, encoding: Tensor, grasp: object) -> tuple[Tensor, Tensor]:
+        """Exact body-frame score ``(s_ω [B, 3], s_v [B, 3])``."""
+        t = torch.as_tensor(t, dtype=torch.float64).expand(X.shape[0])
+        with torch.enable_grad():
+            xi = torch.zeros(X.shape[0], 6, dtype=torch.float64, requires_grad=True)
+            lp = self.log_density(X.to(torch.float64) @ se3.se3_exp(xi), t, encoding)
+            (g,) = torch.autograd.grad(lp.sum(), xi)
+        return g[:, :3], g[:, 3:]
+
+
+def compare_samplers(
+    model: ScoreFunction,
+    scene: PointCloud,
+    grasp: PointCloud,
+    kernel: KernelConfig,
+    *,
+    fast: SamplerConfig = FAST,
+    full: SamplerConfig = FULL,
+    k: int = 10,
+    seed: int = 0,
+    targets: np.ndarray | None = None,
+) -> dict:
+    """Time a fast and a full sampler on the same scene and measure the fast one against the full.
+
+    Args:
+        model, scene, grasp, kernel: as in :func:`sample_poses`.
+        fast, full: the two schedules.
+        k: candidates per call.
+        seed: same seed for both.
+        targets: optional ``[T, 4, 4]`` true modes; then top-1 and top-k hit rates are reported.
+
+    Returns:
+        JSON-ready dict: per sampler ``seconds``, ``num_evaluations``, ``distinct``, and (with
+        targets) ``top1_hit`` and ``topk_hit_fraction``; ``fast_top1_in_full`` (the fast top-1 is
+        within 1 cm / 5° of one of the full sampler's k candidates) and
+        ``fast_topk_in_full_fraction`` (the fraction of the fast candidates that are).
+    """
+    out: dict = {"k": k, "seed": seed}
+    results = {}
+    for name, cfg in (("fast", fast), ("full", full)):
+        X, scores, info = sample_poses(model, scene, grasp, k, cfg, kernel, seed)
+        results[name] = X
+        entry = {
+            "seconds": info["seconds"],
+            "num_evaluations": info["num_evaluations"],
+            "num_particles": info["num_particles"],
+            "distinct": info["distinct"],
+        }
+        if targets is not None:
+            hit = accuracy(X, targets)
+            entry.update(top1_hit=bool(hit[0]), topk_hit_fraction=float(hit.mean()))
+        out[name] = entry
+    inside = accuracy(results["fast"], results["full"])
+    out.update(fast_top1_in_full=bool(inside[0]), fast_topk_in_full_fraction=float(inside.mean()))
+    return out

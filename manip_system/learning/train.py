@@ -1,0 +1,362 @@
+"""Denoising score matching on demonstrations (DESIGN.md §3): one demo per step, many noisy poses.
+
+Every optimizer step takes one demonstration (a fresh permutation of the demos per epoch), draws
+:attr:`TrainConfig.times` diffusion times (about 20, over the configured intervals), corrupts the
+demonstrated X_WG with :func:`manip_system.learning.diffusion.corrupt` (contact-based reference
+points, contact counts cached per demo), encodes the augmented scene once (the encoder trains: the
+encoding is differentiable) and regresses the network's body-frame score on the analytic targets
+with the variance-weighted loss of :class:`~manip_system.learning.diffusion.NoisyBatch`.
+
+Augmentation is limited to colour jitter (per-cloud, per-channel gain and offset) and a small
+Gaussian noise on the point positions, applied to both clouds; the targets come from the clean
+demonstration. No SE(3) augmentation: the model is bi-equivariant by construction. The scene's
+sampling and radius graphs are built once per demo; position noise moves the graph's points but
+keeps its edges (a 1 mm jitter changes them negligibly).
+
+Checkpoints (:mod:`manip_system.learning.checkpoint`) are written every
+:attr:`TrainConfig.checkpoint_every` steps and at the end, with model, optimizer, step, generator
+state, per-step losses, the resolved config, the dataset fingerprint, task and stage; with
+``resume=True`` training continues from the checkpoint at ``out_path`` and gives the same result as
+an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from manip_system.core.config import load_dataclass, to_dict
+from manip_system.learning import diffusion
+from manip_system.learning.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from manip_system.learning.dataset import STAGES, Demo, dataset_fingerprint
+from manip_system.learning.encoder import SceneGraph
+from manip_system.learning.pointcloud import PointCloud
+from manip_system.learning.schedules import TrainTimeConfig, sample_train_times
+from manip_system.learning.score_model import ScoreModel, ScoreModelConfig
+
+#: Fields that may differ between a checkpoint and the config that resumes it.
+RESUMABLE_CHANGES = ("steps", "checkpoint_every", "device", "threads")
+
+
+def _default_times() -> TrainTimeConfig:
+    return TrainTimeConfig(
+        intervals=((0.2, 1.0), (0.04, 0.2), (0.008, 0.04)), samples_per_interval=7
+    )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of :func:`train` (saved, resolved, in every checkpoint).
+
+    Attributes:
+        steps: total optimizer steps (one demonstration each).
+        lr: Adam learning rate.
+        times: diffusion times drawn per step; default 7 in each of [0.2, 1], [0.04, 0.2] and
+            [0.008, 0.04] (21 noisy poses, down to the sampler's last time 0.01).
+        diffusion: kernel scales, contact radius, loss length unit.
+        model: score-model sizes.
+        color_jitter: std of the per-cloud, per-channel colour gain and offset (0 disables).
+        position_noise: std of the per-point position noise [m] (0 disables).
+        grad_clip: largest gradient norm (0 disables clipping).
+        ema_decay: decay of the reported moving-average loss.
+        checkpoint_every: steps between checkpoints (a last one is written at the end).
+        seed: seeds the model initialisation, the demo order and every draw.
+        device: "cpu" or "cuda" (or "cuda:N").
+        threads: torch CPU threads.
+    """
+
+    steps: int = 1500
+    lr: float = 3e-4
+    times: TrainTimeConfig = field(default_factory=_default_times)
+    diffusion: diffusion.DiffusionConfig = field(default_factory=diffusion.DiffusionConfig)
+    model: ScoreModelConfig = field(default_factory=ScoreModelConfig)
+    color_jitter: float = 0.03
+    position_noise: float = 0.001
+    grad_clip: float = 10.0
+    ema_decay: float = 0.98
+    checkpoint_every: int = 250
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "checkpoint_every", "threads"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"TrainConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if not isinstance(self.lr, (int, float)) or not math.isfinite(self.lr) or self.lr <= 0:
+            raise ValueError(f"TrainConfig.lr must be a finite number > 0, got {self.lr!r}")
+        for name in ("color_jitter", "position_noise", "grad_clip"):
+            v = getattr(self, name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or v < 0
+            ):
+                raise ValueError(f"TrainConfig.{name} must be a finite number >= 0, got {v!r}")
+        if not (isinstance(self.ema_decay, (int, float)) and 0 <= self.ema_decay < 1):
+            raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay!r}")
+        for name, cls in (
+            ("times", TrainTimeConfig),
+            ("diffusion", diffusion.DiffusionConfig),
+            ("model", ScoreModelConfig),
+        ):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"TrainConfig.{name} must be a {cls.__name__}")
+        if not isinstance(self.device, str) or not (
+            self.device == "cpu" or self.device.startswith("cuda")
+        ):
+            raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """Rebuild a :class:`TrainConfig` from its :func:`~manip_system.core.config.to_dict` form."""
+    return load_dataclass(TrainConfig, data)
+
+
+@dataclass
+class _DemoData:
+    """One demonstration's stage prepared for training (tensors, cached graph and counts)."""
+
+    X_WG: torch.Tensor  # [4, 4] float64
+    scene_xyz: torch.Tensor  # [N, 3] float64 (for corruption)
+    graph: SceneGraph
+    grasp: PointCloud
+    counts: torch.Tensor  # [M] int64
+
+
+def _prepare(demo: Demo, stage: str, model: ScoreModel, cfg: TrainConfig) -> _DemoData:
+    s = demo.stage(stage)
+    scene = PointCloud.from_numpy(s.scene, dtype=model.dtype)
+    grasp = PointCloud.from_numpy(s.grasp, dtype=model.dtype, device=model.device)
+    X = torch.as_tensor(s.X_WG, dtype=torch.float64)
+    scene64 = torch.as_tensor(s.scene.xyz, dtype=torch.float64)
+    grasp64 = torch.as_tensor(s.grasp.xyz, dtype=torch.float64)
+    counts = diffusion.contact_counts(X, scene64, grasp64, cfg.diffusion.contact_radius)
+    graph = model.prepare_scene(scene).to(model.device, model.dtype)
+    return _DemoData(X, scene64, graph, grasp, counts)
+
+
+def _jitter_rgb(rgb: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
+    if std == 0:
+        return rgb
+    ab = torch.randn(2, 3, generator=gen, dtype=torch.float64).to(rgb)
+    return (rgb * (1 + std * ab[0]) + std * ab[1]).clamp(0, 1)
+
+
+def _noise(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
+    if std == 0:
+        return x
+    return x + std * torch.randn(x.shape, generator=gen, dtype=torch.float64).to(x)
+
+
+def _augment(d: _DemoData, cfg: TrainConfig, gen: torch.Generator) -> tuple[SceneGraph, PointCloud]:
+    g = d.graph
+    raw = _noise(g.positions[0], cfg.position_noise, gen)
+    positions = [raw]
+    for idx in g.fps:  # nested levels are subsets of the level below
+        positions.append(positions[-1][idx])
+    graph = dataclasses.replace(
+        g, positions=positions, rgb=_jitter_rgb(g.rgb, cfg.color_jitter, gen)
+    )
+    grasp = PointCloud(
+        _noise(d.grasp.xyz, cfg.position_noise, gen),
+        _jitter_rgb(d.grasp.rgb, cfg.color_jitter, gen),
+    )
+    return graph, grasp
+
+
+def _check_resume(
+    ckpt: Checkpoint, cfg: TrainConfig, task: str, stage: str, fp: str, path: Path
+) -> None:
+    if ckpt.task != task or ckpt.stage != stage:
+        raise ValueError(
+            f"{path}: checkpoint is for {ckpt.task}/{ckpt.stage}, cannot resume {task}/{stage}"
+        )
+    if ckpt.fingerprint != fp:
+        raise ValueError(
+            f"{path}: checkpoint was trained on other demonstrations (fingerprint differs)"
+        )
+    saved, now = dict(ckpt.config), to_dict(cfg)
+    for key in sorted(set(saved) | set(now)):
+        if key not in RESUMABLE_CHANGES and saved.get(key) != now.get(key):
+            raise ValueError(f"{path}: cannot resume with a different TrainConfig.{key}")
+    if ckpt.optimizer is None or ckpt.rng is None:
+        raise ValueError(
+            f"{path}: checkpoint holds no optimizer/RNG state (stripped); cannot resume"
+        )
+    if ckpt.step > cfg.steps:
+        raise ValueError(
+            f"{path}: checkpoint is at step {ckpt.step} > TrainConfig.steps={cfg.steps}"
+        )
+
+
+def _subsample(losses: list[float], emas: list[float], n: int = 200) -> list[list[float]]:
+    if not losses:
+        return []
+    m = min(n, len(losses))
+    idx = sorted({round(i * (len(losses) - 1) / max(1, m - 1)) for i in range(m)})
+    return [[i + 1, losses[i], emas[i]] for i in idx]
+
+
+def train(
+    demos: list[Demo],
+    stage: str,
+    out_path: str | Path,
+    config: TrainConfig | None = None,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Train a score model for one stage of one task and write its checkpoint.
+
+    Args:
+        demos: the demonstrations (all of one task), e.g. from
+            :func:`~manip_system.learning.dataset.load_demos`.
+        stage: "pick" or "place".
+        out_path: checkpoint file, rewritten every ``checkpoint_every`` steps and at the end.
+        config: settings (default :class:`TrainConfig`).
+        resume: continue from the checkpoint at ``out_path`` if it exists (same demos, task, stage
+            and config up to :data:`RESUMABLE_CHANGES`); otherwise start afresh.
+        progress: show a tqdm bar with the moving-average loss and the speed.
+
+    Returns:
+        JSON-ready report: ``task``, ``stage``, ``steps``, ``start_step``, ``final_loss`` (moving
+        average), ``wall_s`` and ``steps_per_s`` (of this call), ``loss_curve``
+        (``[step, loss, moving average]``, at most 200 rows), ``fingerprint``, ``num_demos``,
+        ``checkpoint``, ``config``, ``machine``.
+    """
+    cfg = config if config is not None else TrainConfig()
+    if not isinstance(cfg, TrainConfig):
+        raise ValueError(f"config must be a TrainConfig, got {type(cfg).__name__}")
+    if stage not in STAGES:
+        raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
+    if not demos:
+        raise ValueError("train needs at least one demonstration")
+    tasks = sorted({d.task for d in demos})
+    if len(tasks) != 1:
+        raise ValueError(f"demonstrations mix tasks {tasks}; train one task at a time")
+    task, out_path = tasks[0], Path(out_path)
+    torch.set_num_threads(cfg.threads)
+    device = torch.device(cfg.device)
+    fp = dataset_fingerprint(demos)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        model = ScoreModel(cfg.model)
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    losses: list[float] = []
+    emas: list[float] = []
+    start, prior_wall = 0, 0.0
+    if resume and out_path.is_file():
+        ckpt = load_checkpoint(out_path)
+        _check_resume(ckpt, cfg, task, stage, fp, out_path)
+        model.load_state_dict(ckpt.model)
+        opt.load_state_dict(ckpt.optimizer)
+        gen.set_state(ckpt.rng)
+        start = ckpt.step
+        losses = [float(x) for x in ckpt.losses.tolist()]
+        emas = list(ckpt.train_state.get("ema_losses", []))
+        prior_wall = float(ckpt.train_state.get("wall_s", 0.0))
+    data = [_prepare(d, stage, model, cfg) for d in demos]
+    n = len(data)
+    t0 = time.perf_counter()
+
+    def write(step: int) -> None:
+        save_checkpoint(
+            out_path,
+            Checkpoint(
+                task=task,
+                stage=stage,
+                fingerprint=fp,
+                step=step,
+                config=to_dict(cfg),
+                model=model.state_dict(),
+                optimizer=opt.state_dict(),
+                rng=gen.get_state(),
+                losses=torch.tensor(losses, dtype=torch.float64),
+                train_state={
+                    "ema_losses": emas,
+                    "wall_s": prior_wall + time.perf_counter() - t0,
+                },
+            ),
+        )
+
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=cfg.steps,
+        initial=start,
+        disable=not progress,
+        desc=f"train {task}/{stage}",
+        unit="step",
+    )
+    model.train()
+    for step in range(start, cfg.steps):
+        epoch, pos = divmod(step, n)
+        order = torch.randperm(
+            n, generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
+        )
+        d = data[int(order[pos])]
+        t = sample_train_times(cfg.times, gen, dtype=torch.float64)
+        batch = diffusion.corrupt(
+            d.X_WG, d.scene_xyz, d.grasp.xyz, t, cfg.diffusion, gen, counts=d.counts
+        )
+        graph, grasp = _augment(d, cfg, gen)
+        enc = model.encode_scene(graph)
+        s_omega, s_v = model.score(
+            batch.X.to(device, model.dtype), batch.t.to(device, model.dtype), enc, grasp
+        )
+        loss = batch.loss(s_omega.double().cpu(), s_v.double().cpu())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise FloatingPointError(f"training loss became {value} at step {step + 1}")
+        losses.append(value)
+        emas.append(value if not emas else cfg.ema_decay * emas[-1] + (1 - cfg.ema_decay) * value)
+        bar.update(1)
+        if (step + 1) % 5 == 0 or step + 1 == cfg.steps:
+            bar.set_postfix(loss=f"{emas[-1]:.4f}")
+        if (step + 1) % cfg.checkpoint_every == 0 and step + 1 < cfg.steps:
+            write(step + 1)
+    bar.close()
+    write(cfg.steps)
+    wall = time.perf_counter() - t0
+    done = cfg.steps - start
+    return {
+        "task": task,
+        "stage": stage,
+        "steps": cfg.steps,
+        "start_step": start,
+        "final_loss": emas[-1] if emas else None,
+        "wall_s": wall,
+        "total_wall_s": prior_wall + wall,
+        "steps_per_s": done / wall if wall > 0 else None,
+        "loss_curve": _subsample(losses, emas),
+        "fingerprint": fp,
+        "num_demos": n,
+        "checkpoint": str(out_path),
+        "config": to_dict(cfg),
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+            "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+            "device": str(device),
+        },
+    }
