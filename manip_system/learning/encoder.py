@@ -132,7 +132,7 @@ class RadialBasis(nn.Module):
 
 
 class _SlotIndex:
-    """``L_OF_SLOT`` as an int64 tensor on the device asked for."""
+    """``L_OF_SLOT`` as an int64 tensor on the device asked for (``SLOT_INDEX.like_index(x)``)."""
 
     def __init__(self) -> None:
         self._cache: dict[torch.device, torch.Tensor] = {}
@@ -143,7 +143,7 @@ class _SlotIndex:
         return self._cache[x.device]
 
 
-_SLOT_L = _SlotIndex()
+SLOT_INDEX = _SlotIndex()
 #: Indicator of the scalar slot, ``[9]``.
 _SLOT0 = Constant(torch.eye(9, dtype=torch.float64)[0])
 
@@ -165,7 +165,11 @@ class EquivariantLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x [N, c_in, K]`` → ``[N, c_out, K]`` with K in {1, 9}."""
         K = x.shape[-1]
-        W = self.weight[:1] if K == 1 else torch.index_select(self.weight, 0, _SLOT_L.like_index(x))
+        W = (
+            self.weight[:1]
+            if K == 1
+            else torch.index_select(self.weight, 0, SLOT_INDEX.like_index(x))
+        )
         y = torch.einsum("nck,kcd->ndk", x, W)
         if self.bias is not None:
             y = y + self.bias[:, None] * _SLOT0.like(x)[:K]

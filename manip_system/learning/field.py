@@ -7,9 +7,10 @@ continuous in y) and an attention gate ``a_j = σ(k_j + ρ_a(|y - p_j|) + τ_s(t
     node term      Σ_j c · a_j · h_j                             (the node's descriptor, l ≤ 2)
     geometry term  Σ_j c · (g_j ⊙ ρ_g(|y - p_j|)) ⊗ Y((y - p_j) / r_s)
 
-``k_j`` and ``g_j`` are linear in the node scalars and precomputed once per scene
-(:meth:`SceneField.precompute`), so a query costs one gather and a few multiply-adds per edge.
-The scales are concatenated, mixed per l, and gated per channel by the time embedding.
+``k_j``, ``g_j`` (linear in the node scalars) and the per-scale channel mix of ``h_j`` are
+precomputed once per scene (:meth:`SceneField.precompute`), so a query costs two gathers and a few
+multiply-adds per edge. Node terms of all scales sum into one descriptor; geometry terms are
+summed per scale, mixed per l and added; the result is gated per channel by the time embedding.
 
 Grasp field. The grasp cloud O_e (in G) is reduced by farthest-point sampling to ``grasp_points``
 query points x_i; two convolutions (raw points → query points, query points → query points) give
@@ -27,7 +28,7 @@ import torch
 from torch import nn
 
 from manip_system.learning.encoder import (
-    _SLOT_L,
+    SLOT_INDEX,
     EquivariantLinear,
     PointConv,
     RadialBasis,
@@ -42,7 +43,7 @@ from manip_system.learning.neighbors import farthest_point_sampling, radius
 
 def channel_gate(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
     """Scale every (channel, l) block of ``x [..., C, 9]`` by ``1 + g``, ``g [..., C, 3]`` (equivariant)."""
-    return x * (1.0 + torch.index_select(g, -1, _SLOT_L.like_index(g)))
+    return x * (1.0 + torch.index_select(g, -1, SLOT_INDEX.like_index(g)))
 
 
 @dataclass
