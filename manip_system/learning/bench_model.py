@@ -88,7 +88,15 @@ def _time(fn: Callable[[], object], repeats: int, warmup: int) -> tuple[float, f
 def run(
     config: ScoreModelConfig | None = None, *, repeats: int = 15, seed: int = 0, threads: int = 2
 ) -> dict:
-    """Run the benchmark; returns a JSON-ready report (times in seconds, medians)."""
+    """Run the benchmark; returns a JSON-ready report (times in seconds, medians).
+
+    Args:
+        config: model sizes (None: the defaults).
+        repeats: timed repeats per measurement (score calls: three times as many).
+        seed: seeds the model initialisation, the clouds and the noise.
+        threads: torch intra-op threads for the main measurements (``times_1_thread_s`` repeats
+            the score call and the training step with one thread).
+    """
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     model = ScoreModel(config)
@@ -141,6 +149,15 @@ def run(
     measure("train_step_20", lambda: train_step(False), repeats, 3)
     measure("train_step_20_with_graph", lambda: train_step(True), repeats, 2)
 
+    # One intra-op thread: on a CPU shared with other jobs this avoids waiting on a descheduled
+    # worker thread at every kernel, and small kernels gain little from two threads anyway.
+    one_thread: dict[str, float] = {}
+    torch.set_num_threads(1)
+    with torch.no_grad():
+        one_thread["score_16"] = _time(lambda: model.score(X16, t16, enc, genc), 3 * repeats, 5)[0]
+    one_thread["train_step_20"] = _time(lambda: train_step(False), repeats, 2)[0]
+    torch.set_num_threads(threads)
+
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "model.safetensors")
         model.save(path)
@@ -168,6 +185,7 @@ def run(
         },
         "times_s": times,
         "min_times_s": fastest,
+        "times_1_thread_s": one_thread,
         "targets_s": TARGETS_S,
         "meets_targets": {k: times[k] <= v for k, v in TARGETS_S.items()},
         "parameters": n_params,
