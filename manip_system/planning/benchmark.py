@@ -117,6 +117,11 @@ def top_down_grasp(p_W: np.ndarray, yaw: float) -> np.ndarray:
     return X
 
 
+def grasp_at(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
+    """:func:`top_down_grasp` at the point (x, y, z) [m]."""
+    return top_down_grasp(np.array([x, y, z], dtype=np.float64), yaw)
+
+
 def make_scene(seed: int) -> dict:
     """One seeded benchmark scene: object, clutter cloud, ranked pick and place candidates."""
     rng = np.random.default_rng(seed)

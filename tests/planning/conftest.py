@@ -9,7 +9,6 @@ from manip_system.planning.benchmark import (
     Q_START,
     PlanningWorld,
     build_planning_world,
-    top_down_grasp,
 )
 from manip_system.planning.config import PlannerConfig
 from manip_system.planning.planner import Planner
@@ -41,5 +40,7 @@ def q_start() -> np.ndarray:
     return Q_START.copy()
 
 
-def grasp(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
-    return top_down_grasp(np.array([x, y, z]), yaw)
+@pytest.fixture
+def post() -> tuple:
+    """(centre, size) [m] of the fixture post in the session world."""
+    return POST

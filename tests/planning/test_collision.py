@@ -8,6 +8,7 @@ from pydrake.geometry import Box, Cylinder
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from manip_system.planning.benchmark import box_surface_points
+from manip_system.planning.benchmark import grasp_at as grasp
 from manip_system.planning.collision import (
     FixtureDistance,
     ObstacleCloud,
@@ -16,7 +17,6 @@ from manip_system.planning.collision import (
 )
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.paths import check_path, densify
-from tests.planning.conftest import POST, grasp
 
 
 def _inside_some_sphere(points, centres, radii):
@@ -71,8 +71,8 @@ def test_free_configuration_and_cloud_collision(fresh_planner, q_start):
     assert m.check(q_start, cloud=far) is None
 
 
-def test_target_inside_fixture_is_rejected_with_reason(fresh_planner, q_start):
-    centre = np.array(POST[0])
+def test_target_inside_fixture_is_rejected_with_reason(fresh_planner, q_start, post):
+    centre = np.array(post[0])
     out = fresh_planner.plan_pick(grasp(centre[0], centre[1], 0.3), q_start)
     assert out.reason is RejectReason.COLLISION
     assert out.where in ("grasp", "pregrasp")

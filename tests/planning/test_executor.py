@@ -9,10 +9,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 from scipy.spatial import cKDTree
 
+from manip_system.planning.benchmark import grasp_at as grasp
 from manip_system.planning.executor import PlanExecutor
 from manip_system.planning.limits import iiwa14_limits
 from manip_system.planning.plans import Plan
-from tests.planning.conftest import grasp
 
 PERIOD = 1e-3
 

@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
+from manip_system.planning.benchmark import grasp_at as grasp
 from manip_system.planning.ik import RejectReason
-from tests.planning.conftest import grasp
 
 
 def _tilted(x: float, y: float, z: float, angle: float) -> np.ndarray:

@@ -7,12 +7,12 @@ import pytest
 
 from manip_system.core.types import PoseProposals
 from manip_system.planning.benchmark import box_surface_points, make_scene
+from manip_system.planning.benchmark import grasp_at as grasp
 from manip_system.planning.collision import ObstacleCloud
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.limits import iiwa14_limits
 from manip_system.planning.paths import densify
 from manip_system.planning.plans import Plan
-from tests.planning.conftest import grasp
 
 OBJECT_CENTRE = np.array([0.55, -0.15, 0.04])
 OBJECT_SIZE = (0.05, 0.05, 0.08)

@@ -7,11 +7,11 @@ import pytest
 
 import manip_system.planning.planner as planner_module
 from manip_system.planning.benchmark import Q_START, build_planning_world
+from manip_system.planning.benchmark import grasp_at as grasp
 from manip_system.planning.limits import iiwa14_limits
 from manip_system.planning.paths import check_path, densify, optimize_path
 from manip_system.planning.planner import Planner
 from manip_system.planning.plans import Plan
-from tests.planning.conftest import grasp
 
 WALL = ((0.5, 0.0, 0.2), (0.3, 0.02, 0.4))
 
