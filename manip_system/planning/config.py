@@ -25,7 +25,8 @@ class PlannerConfig:
         num_seeds: IK attempts per key pose (the current configuration first, then fixed seeds).
         check_resolution: largest end-effector motion [m] between collision-checked configurations.
         speed_fraction: fraction of the velocity limits used by the time parameterisation
-            (acceleration limits are scaled by its square).
+            (acceleration limits are scaled by its square). 0.4 keeps the station's gripper tracking
+            error under 1 cm (its controller has no acceleration feedforward; 0.5 gave 10.2 mm).
         grasp_width_open: WSG finger separation [m] commanded when open.
         grasp_width_closed: WSG separation [m] commanded when closing on an object.
         grip_force: WSG force limit [N] while closing.
@@ -54,7 +55,7 @@ class PlannerConfig:
     cloud_voxel: float = 0.01
     num_seeds: int = 4
     check_resolution: float = 0.01
-    speed_fraction: float = 0.5
+    speed_fraction: float = 0.4
     grasp_width_open: float = 0.107
     grasp_width_closed: float = 0.0
     grip_force: float = 40.0

@@ -1,8 +1,8 @@
 """In the station: the arm follows a planned pick approach and lift with < 1 cm error at the gripper.
 
 The station's inverse-dynamics controller gets no reference acceleration, so its lag grows with the
-commanded acceleration: at the planner's default speed fraction 0.5 the peak gripper error was 10.2 mm
-(during the short, acceleration-limited lift); this test plans at 0.4 (accelerations x 0.16).
+commanded acceleration: at speed fraction 0.5 the peak gripper error was 10.2 mm (during the short,
+acceleration-limited lift); the planner's default, 0.4, gave 7.2 mm.
 """
 
 from __future__ import annotations
@@ -25,8 +25,9 @@ from manip_system.sim.station import build_station
 def test_station_tracks_planned_pick_approach_lift():
     station = build_station(load_scenario("empty"), cameras=False)
     model = CollisionModel(station.diagram, station.plant, station.scene_graph, iiwa=station.robot.iiwa,
-                           wsg=station.robot.wsg, config=PlannerConfig(speed_fraction=0.4))
+                           wsg=station.robot.wsg)
     planner = Planner(model)
+    assert model.config.speed_fraction == PlannerConfig().speed_fraction  # the defaults
     q0 = np.asarray(station.scenario.q0, dtype=float)
     plan = planner.plan_pick(top_down_grasp(np.array([0.55, -0.12, 0.06]), 0.4), q0)
     assert isinstance(plan, Plan), plan
