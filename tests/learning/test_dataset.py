@@ -67,7 +67,9 @@ def test_load_demos_sorted_and_fingerprint(tmp_path: Path) -> None:
     assert fp != dataset_fingerprint(loaded[::-1])
     moved = Demo(
         loaded[0].task,
-        pick=StageDemo(loaded[0].pick.scene, loaded[0].pick.grasp, loaded[0].pick.X_WG @ _shift(1e-6)),
+        pick=StageDemo(
+            loaded[0].pick.scene, loaded[0].pick.grasp, loaded[0].pick.X_WG @ _shift(1e-6)
+        ),
         place=loaded[0].place,
         meta=loaded[0].meta,
     )

@@ -1,0 +1,144 @@
+"""Annealed Langevin sampling on SE(3) and the ranking, checked against an exact (analytic) score."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from manip_system.learning import se3
+from manip_system.learning.dataset import synthetic_demo
+from manip_system.learning.diffusion import KernelConfig
+from manip_system.learning.pointcloud import PointCloud
+from manip_system.learning.sampler import (
+    FAST,
+    AnalyticScore,
+    SamplerConfig,
+    accuracy,
+    compare_samplers,
+    langevin,
+    rank,
+    sample_poses,
+)
+from manip_system.learning.schedules import SamplerStage
+
+torch.set_num_threads(1)
+KERNEL = KernelConfig()
+
+
+@pytest.fixture(scope="module")
+def setup() -> tuple[PointCloud, PointCloud, torch.Tensor]:
+    demo = synthetic_demo(0, n_scene=300, n_grasp=60)
+    scene = PointCloud.from_numpy(demo.pick.scene, dtype=torch.float64)
+    grasp = PointCloud.from_numpy(demo.pick.grasp, dtype=torch.float64)
+    X0 = torch.tensor(demo.pick.X_WG)
+    flip = torch.eye(4, dtype=torch.float64)
+    flip[:3, :3] = torch.diag(torch.tensor([-1.0, -1.0, 1.0]))  # the same grasp, yawed by π
+    other = X0.clone()
+    other[:3, 3] += torch.tensor([0.05, -0.03, 0.0])
+    return scene, grasp, torch.stack([X0, other @ flip])
+
+
+def test_fast_sampler_concentrates_on_the_modes(setup) -> None:
+    scene, grasp, modes = setup
+    model = AnalyticScore(scene.xyz, modes, kernel=KERNEL)
+    X, scores, info = sample_poses(model, scene, grasp, 32, FAST, KERNEL, seed=0)
+    assert X.shape == (32, 4, 4) and X.dtype == np.float64
+    hit = accuracy(X, modes.numpy(), translation=0.005, rotation_deg=2.0)
+    assert hit.mean() >= 0.9  # nearly every particle ends within 5 mm / 2° of a mode
+    assert info["distinct"] >= 2 and info["num_evaluations"] == 50
+    top2 = torch.as_tensor(X[:2])
+    assert (
+        accuracy(top2[:1].numpy(), modes[:1].numpy())[0]
+        != accuracy(top2[1:].numpy(), modes[:1].numpy())[0]
+    )
+    assert np.all(np.diff(scores) <= 0) and scores[0] > 0.2  # one mode holds ~half the samples
+    assert np.allclose(X[:, :3, :3] @ np.swapaxes(X[:, :3, :3], 1, 2), np.eye(3), atol=1e-9)
+    X_again, scores_again, _ = sample_poses(model, scene, grasp, 32, FAST, KERNEL, seed=0)
+    assert np.array_equal(X, X_again) and np.array_equal(scores, scores_again)
+
+
+def test_langevin_stationary_spread_matches_the_target(setup) -> None:
+    """At a fixed time the chain samples the target: drift a·s and noise √(2a) are balanced in
+    rotation (a = λ·2ε(t)) and in translation (a = λ·σ(t)²); a wrong factor in either shows."""
+    scene, grasp, modes = setup
+    model = AnalyticScore(scene.xyz, modes[:1], kernel=KERNEL)
+    t = 0.005
+    stage = SamplerStage(t_start=t * 1.001, t_end=t, n_steps=300, spacing="linear")
+    cfg = SamplerConfig(stages=(stage,), step_scale=0.05, final_steps=0, num_particles=300)
+    enc = model.encode_scene(scene)
+    X, _, _ = langevin(
+        model, enc, None, modes[:1].expand(300, 4, 4), cfg, KERNEL, torch.Generator().manual_seed(1)
+    )
+    d = X[:, :3, 3] - modes[0, :3, 3]
+    s_p = math.sqrt(model.trans_std**2 + float(KERNEL.sigma(torch.tensor(t))) ** 2)
+    s_r = math.sqrt(model.rot_std**2 + 2 * float(KERNEL.eps(torch.tensor(t))))
+    spread = d.std(0).numpy() / s_p
+    assert spread == pytest.approx([1.0] * 3, rel=0.15) and spread.mean() == pytest.approx(
+        1.0, rel=0.07
+    )
+    theta = se3.rotation_distance(modes[0, :3, :3], X[:, :3, :3])
+    assert float(torch.sqrt((theta**2).mean())) == pytest.approx(math.sqrt(3) * s_r, rel=0.07)
+
+
+def test_fast_agrees_with_a_longer_schedule(setup) -> None:
+    scene, grasp, modes = setup
+    model = AnalyticScore(scene.xyz, modes, kernel=KERNEL)
+    longer = SamplerConfig(stages=(SamplerStage(1.0, 0.01, 200),), step_scale=0.2, final_steps=20)
+    report = compare_samplers(
+        model, scene, grasp, KERNEL, full=longer, k=10, seed=3, targets=modes.numpy()
+    )
+    assert report["fast"]["top1_hit"] and report["full"]["top1_hit"]
+    assert report["fast"]["topk_hit_fraction"] >= 0.9 and report["full"]["topk_hit_fraction"] >= 0.9
+    assert report["fast_top1_in_full"]
+    assert report["full"]["num_evaluations"] == 220 and report["fast"]["num_evaluations"] == 50
+
+
+def _cluster(
+    center: torch.Tensor, n: int, g: torch.Generator, spread: float = 0.002
+) -> torch.Tensor:
+    xi = torch.randn(n, 6, generator=g, dtype=torch.float64) * spread
+    return center @ se3.se3_exp(xi)
+
+
+def test_rank_orders_by_density_and_one_per_mode() -> None:
+    g = torch.Generator().manual_seed(0)
+    centers = [
+        se3.make_pose(
+            se3.random_rotation(1, g, torch.float64)[0],
+            torch.rand(3, generator=g, dtype=torch.float64),
+        )
+        for _ in range(3)
+    ]
+    X = torch.cat(
+        [_cluster(centers[0], 3, g), _cluster(centers[1], 6, g), _cluster(centers[2], 1, g)]
+    )
+    s = torch.zeros(10, 3, dtype=torch.float64)
+    idx, scores, info = rank(X, s, s, 0.01, 5, SamplerConfig())
+    assert info["distinct"] == 3
+    chosen = X[idx]
+    for i, c in enumerate([centers[1], centers[0], centers[2]]):  # 6, 3 then 1 members
+        assert accuracy(chosen[i : i + 1].numpy(), c[None].numpy(), 0.02, 3.0)[0]
+    assert scores.tolist()[:3] == pytest.approx([0.6 + 1e-3, 0.3 + 1e-3, 0.1 + 1e-3])
+    assert bool((scores[3:] < 0).all()) and bool((scores[:-1] >= scores[1:]).all())
+    # ties in density are broken by the smaller final score
+    s_w = torch.zeros(10, 3, dtype=torch.float64)
+    s_w[3:9, 0] = torch.arange(6, dtype=torch.float64)  # the 6-cluster: member 3 has |s| = 0
+    idx, _, _ = rank(X, s_w, s, 0.01, 1, SamplerConfig())
+    assert int(idx[0]) == 3
+    with pytest.raises(ValueError, match="k must be in"):
+        rank(X, s, s, 0.01, 11, SamplerConfig())
+
+
+def test_sampler_config_validation() -> None:
+    with pytest.raises(ValueError, match="SamplerConfig.step_scale"):
+        SamplerConfig(step_scale=0.0)
+    with pytest.raises(ValueError, match="SamplerConfig.num_particles"):
+        SamplerConfig(num_particles=0)
+    with pytest.raises(ValueError, match="SamplerConfig.stages"):
+        SamplerConfig(stages=())
+    with pytest.raises(ValueError, match="SamplerConfig.cluster_translation"):
+        SamplerConfig(cluster_translation=-0.01)
+    assert FAST.num_evaluations == 50 and FAST.t_end == 0.01
