@@ -1,7 +1,7 @@
 # Bottle on a tray: grasp a bottle by its cap and stand it upright on the tray.
 name: bottle_on_tray
 task: bottle_on_tray
-time_step: 0.001
+time_step: 0.002
 objects:
   - name: bottle
     family: bottle

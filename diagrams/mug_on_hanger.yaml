@@ -3,7 +3,7 @@
 # (tasks.py randomises them per episode).
 name: mug_on_hanger
 task: mug_on_hanger
-time_step: 0.001
+time_step: 0.002
 objects:
   - name: mug
     family: mug

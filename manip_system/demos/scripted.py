@@ -112,6 +112,26 @@ def place_target(station: Station, runner: StationRunner, task: str) -> tuple[np
     return X_WO, None
 
 
+def place_reachable_first(
+    planner: Planner, X_WG: np.ndarray, X_WO_target: np.ndarray, X_WO: np.ndarray, q: np.ndarray,
+    *, margin: float = 0.15,
+) -> np.ndarray:
+    """Reorder grasps by how well their implied place pose (the same grasp with the object at
+    ``X_WO_target``) can be reached: first those whose IK solution keeps ``margin`` rad from every
+    joint limit (the grasp taken in simulation differs from the planned one by a few mm), then the
+    merely reachable ones, then the rest; the rank order is kept within each group."""
+    X_OW = np.linalg.inv(X_WO)
+    lo, hi = planner.model.q_lower, planner.model.q_upper
+    group = []
+    for X in X_WG:
+        res = planner.ik.solve(X_WO_target @ X_OW @ X, q)
+        if not res.success:
+            group.append(2)
+        else:
+            group.append(0 if np.min(np.minimum(res.q - lo, hi - res.q)) > margin else 1)
+    return X_WG[np.argsort(group, kind="stable")]
+
+
 def _yaw_only(R: np.ndarray) -> np.ndarray:
     yaw = np.arctan2(R[1, 0], R[0, 0])
     c, s = np.cos(yaw), np.sin(yaw)
@@ -167,7 +187,7 @@ def run_scripted_episode(
     runner = StationRunner(station)
     if record and meshcat:
         meshcat.StartRecording()
-    config = PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task])
+    config = PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task], num_seeds=8)
     planner = Planner(
         CollisionModel(runner.diagram, station.plant, station.scene_graph,
                        iiwa=station.robot.iiwa, wsg=station.robot.wsg, config=config)
@@ -202,9 +222,9 @@ def _pick_and_place(
     X_WO_start = runner.X_WO(obj_name)
 
     t = time.perf_counter()
-    result = planner.filter_candidates(
-        grasp_candidates(station, runner, task), runner.q(), stage="pick", cloud_xyz_W=cloud.xyz
-    )
+    candidates = place_reachable_first(planner, grasp_candidates(station, runner, task),
+                                       *place_target(station, runner, task)[:1], X_WO_start, runner.q())
+    result = planner.filter_candidates(candidates, runner.q(), stage="pick", cloud_xyz_W=cloud.xyz)
     out.timings["planning"] = time.perf_counter() - t
     if not result.success:
         out.reason = "no feasible grasp: " + "; ".join(r.describe() for r in result.rejections[:3])

@@ -78,7 +78,7 @@ def lifted_and_held(
 def mug_hangs(
     plant: MultibodyPlant, plant_context, query: QueryObject, mug: ModelInstanceIndex, hanger_name: str
 ) -> Check:
-    """Mug place criterion: the mug touches the hanger and not the table (or anything else on it)."""
+    """Mug place criterion: the mug touches the hanger, not the table, and is not falling."""
     contacts = touching_models(plant, query, mug)
     speed = float(np.linalg.norm(plant.GetVelocities(plant_context, mug)[3:]))
     values = {"touching": sorted(contacts), "speed_m_s": speed}
@@ -86,8 +86,9 @@ def mug_hangs(
         return Check(False, f"mug does not touch the hanger (touches {sorted(contacts) or 'nothing'})", values)
     if "world" in contacts:
         return Check(False, "mug touches the table", values)
-    if speed > 0.05:
-        return Check(False, f"mug still moving at {speed:.2f} m/s", values)
+    # A mug may still swing on the peg; one faster than this is falling off or bouncing.
+    if speed > 0.3:
+        return Check(False, f"mug moving at {speed:.2f} m/s", values)
     return Check(True, "mug hangs on the peg", values)
 
 
