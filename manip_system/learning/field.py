@@ -9,7 +9,7 @@ continuous in y) and an attention gate ``a_j = σ(k_j + ρ_a(|y - p_j|) + τ_s(t
 
 ``k_j``, ``g_j`` (linear in the node scalars) and the per-scale channel mix of ``h_j`` are
 precomputed once per scene (:meth:`SceneField.precompute`), so a query costs two gathers and a few
-multiply-adds per edge. Node terms of all scales sum into one descriptor; geometry terms are
+multiply-adds per edge (the node term is a sparse-dense matrix product). Node terms of all scales sum into one descriptor; geometry terms are
 summed per scale, mixed per l and added; the result is gated per channel by the time embedding.
 
 Grasp field. The grasp cloud O_e (in G) is reduced by farthest-point sampling to ``grasp_points``
@@ -162,8 +162,10 @@ class SceneField(nn.Module):
         )
         g = torch.index_select(nodes.geo, 0, j) * rho[:, 0] * cut[:, None]
         E, C = j.shape[0], self.out_channels
-        node_msg = (torch.index_select(nodes.features, 0, j) * att[:, None, None]).view(E, C * 9)
-        x = node_msg.new_zeros(Q, C * 9).index_add_(0, i, node_msg).view(Q, C, 9)
+        # Node term Σ_j a_qj h_j as a sparse [Q, N] × dense [N, C·9] product: no per-edge copies.
+        N = nodes.features.shape[0]
+        A = torch.sparse_coo_tensor(torch.stack([i, j]), att, (Q, N), check_invariants=False)
+        x = torch.sparse.mm(A, nodes.features.view(N, C * 9)).view(Q, C, 9)
         geo_msg = (g[:, :, None] * spherical_harmonics9(u)[:, None, :]).view(E, G * 9)
         geo = geo_msg.new_zeros(Q * S, G * 9).index_add_(0, i * S + s, geo_msg)
         x = (x + self.geo_mix(geo.view(Q, S * G, 9))) * self.norm
