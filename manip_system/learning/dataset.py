@@ -336,7 +336,8 @@ def synthetic_demo(
     "tray"), the grasp cloud is the gripper plus the held rim, and X_WG holds the mug above the box.
 
     Args:
-        seed: seeds the mug position, the rim angle and the points.
+        seed: seeds the mug position, the rim angle and the points (``meta`` records
+            ``mug_center``, ``rim_angle`` and ``box_center``; every rim angle is a valid pick).
         task: the task name stored in the demo.
         n_scene: scene points per stage; n_grasp: gripper points.
     """
@@ -383,4 +384,11 @@ def synthetic_demo(
         PointCloud(place_grasp, place_grasp_rgb, "G"),
         X_place,
     )
-    return Demo(task, pick=pick, place=place, meta={"synthetic": True, "seed": int(seed)})
+    meta = {
+        "synthetic": True,
+        "seed": int(seed),
+        "mug_center": c.tolist(),
+        "rim_angle": float(phi),
+        "box_center": b.tolist(),
+    }
+    return Demo(task, pick=pick, place=place, meta=meta)

@@ -110,7 +110,8 @@ class PoseModel:
         except ValueError as e:
             raise ValueError(f"{path}: checkpoint config does not load: {e}") from e
         dtype = next(iter(ckpt.model.values())).dtype if ckpt.model else torch.float32
-        model = ScoreModel(cfg.model, dtype=dtype)
+        with torch.random.fork_rng(devices=[]):  # the initial weights are overwritten anyway
+            model = ScoreModel(cfg.model, dtype=dtype)
         try:
             model.load_state_dict(ckpt.model)
         except RuntimeError as e:
@@ -188,3 +189,75 @@ class PoseModel:
         )
         info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
         return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
+
+
+def benchmark(*, train_steps: int = 20, seed: int = 0, threads: int = 1) -> dict:
+    """Speed of training and proposing at a realistic size, and fast-vs-full sampler accuracy.
+
+    On synthetic demonstrations (:func:`~manip_system.learning.dataset.synthetic_demo`: a 2000-point
+    scene, a 300-point gripper cloud) with the default model: the training speed over
+    ``train_steps`` steps, the time of one ``propose`` call for 10 candidates with the fast
+    (median of 3) and the full schedule (1 call), and, on an exact stand-in score with two known
+    modes (:class:`~manip_system.learning.sampler.AnalyticScore`), how often each sampler's top-1
+    and top-10 lie within 1 cm / 5° of a true mode (:func:`~manip_system.learning.sampler.
+    compare_samplers`). A JSON-ready dict; a candidate for ``manip-system bench``.
+    """
+    import os
+    import platform
+    import statistics
+    import tempfile
+    import time
+
+    from manip_system.core.config import to_dict
+    from manip_system.learning.dataset import synthetic_demo
+    from manip_system.learning.sampler import FULL, AnalyticScore, compare_samplers
+    from manip_system.learning.train import train
+
+    torch.set_num_threads(threads)
+    demos = [synthetic_demo(seed + i) for i in range(2)]
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "bench.pt")
+        cfg = config_from_dict({"steps": train_steps, "seed": seed, "threads": threads})
+        report = train(demos, "pick", path, cfg, progress=False)
+        pm = PoseModel.load(path)
+    scene, grasp = demos[0].pick.scene, demos[0].pick.grasp
+    times = {}
+    for name, sampler, repeats in (("fast", FAST, 3), ("full", FULL, 1)):
+        runs = []
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            pm.with_sampler(sampler).propose(scene, grasp, num_samples=10, seed=r)
+            runs.append(time.perf_counter() - t0)
+        times[name] = statistics.median(runs)
+    X0 = torch.as_tensor(demos[0].pick.X_WG)
+    yaw = torch.eye(4, dtype=torch.float64)
+    yaw[:3, :3] = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
+    shifted = X0.clone()
+    shifted[:3, 3] += torch.tensor([0.05, -0.03, 0.0], dtype=torch.float64)
+    modes = torch.stack([X0, shifted @ yaw])
+    scene_t = PointCloud.from_numpy(scene, dtype=torch.float64)
+    grasp_t = PointCloud.from_numpy(grasp, dtype=torch.float64)
+    exact = AnalyticScore(scene_t.xyz, modes, kernel=pm.kernel)
+    accuracy = compare_samplers(
+        exact, scene_t, grasp_t, pm.kernel, k=10, seed=seed, targets=modes.numpy()
+    )
+    return {
+        "benchmark": "learner",
+        "seed": seed,
+        "sizes": {"scene_points": len(scene), "grasp_points": len(grasp), "candidates": 10},
+        "train": {
+            "steps": train_steps,
+            "steps_per_s": report["steps_per_s"],
+            "step_seconds": 1 / report["steps_per_s"],
+            "poses_per_step": cfg.times.batch_size,
+        },
+        "propose_seconds": {"fast": times["fast"], "full": times["full"]},
+        "samplers": {"fast": to_dict(FAST), "full": to_dict(FULL)},
+        "sampler_accuracy_exact_score": accuracy,
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+            "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+        },
+    }

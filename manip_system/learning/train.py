@@ -69,7 +69,8 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints (a last one is written at the end).
         seed: seeds the model initialisation, the demo order and every draw.
         device: "cpu" or "cuda" (or "cuda:N").
-        threads: torch CPU threads.
+        threads: torch CPU threads (1 by default: on a 2-core machine shared with other jobs, 2
+            threads measured 10x slower per step than 1).
     """
 
     steps: int = 1500
@@ -84,7 +85,7 @@ class TrainConfig:
     checkpoint_every: int = 250
     seed: int = 0
     device: str = "cpu"
-    threads: int = 2
+    threads: int = 1
 
     def __post_init__(self) -> None:
         for name in ("steps", "checkpoint_every", "threads"):

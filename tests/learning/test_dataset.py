@@ -35,7 +35,7 @@ def test_round_trip_is_exact(tmp_path: Path, demo: Demo) -> None:
     save_demo(path, demo)
     back = load_demo(path)
     assert back == demo
-    assert back.task == demo.task and back.meta == {"synthetic": True, "seed": 3}
+    assert back.task == demo.task and back.meta == demo.meta and back.meta["seed"] == 3
     for s in dataset.STAGES:
         a, b = demo.stage(s), back.stage(s)
         assert np.array_equal(a.scene.xyz, b.scene.xyz) and np.array_equal(a.grasp.rgb, b.grasp.rgb)
