@@ -86,7 +86,7 @@ def _time(fn: Callable[[], object], repeats: int, warmup: int) -> tuple[float, f
 
 
 def run(
-    config: ScoreModelConfig | None = None, *, repeats: int = 15, seed: int = 0, threads: int = 2
+    config: ScoreModelConfig | None = None, *, repeats: int = 15, seed: int = 0, threads: int = 1
 ) -> dict:
     """Run the benchmark; returns a JSON-ready report (times in seconds, medians).
 
@@ -94,9 +94,11 @@ def run(
         config: model sizes (None: the defaults).
         repeats: timed repeats per measurement (score calls: three times as many).
         seed: seeds the model initialisation, the clouds and the noise.
-        threads: torch intra-op threads for the main measurements (``times_1_thread_s`` repeats
-            the score call and the training step with one thread).
+        threads: torch intra-op threads for the main measurements; the score call and the
+            training step are repeated with the other count (1 or 2) in ``times_<n>_threads_s``.
+            The caller's thread setting is restored afterwards.
     """
+    previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     model = ScoreModel(config)
@@ -149,14 +151,15 @@ def run(
     measure("train_step_20", lambda: train_step(False), repeats, 3)
     measure("train_step_20_with_graph", lambda: train_step(True), repeats, 2)
 
-    # One intra-op thread: on a CPU shared with other jobs this avoids waiting on a descheduled
-    # worker thread at every kernel, and small kernels gain little from two threads anyway.
-    one_thread: dict[str, float] = {}
-    torch.set_num_threads(1)
+    # The other thread count: on a CPU shared with other jobs two intra-op threads wait on a
+    # descheduled worker at every kernel (often 10x slower); on an idle machine they help a little.
+    other_threads = 2 if threads == 1 else 1
+    other: dict[str, float] = {}
+    torch.set_num_threads(other_threads)
     with torch.no_grad():
-        one_thread["score_16"] = _time(lambda: model.score(X16, t16, enc, genc), 3 * repeats, 5)[0]
-    one_thread["train_step_20"] = _time(lambda: train_step(False), repeats, 2)[0]
-    torch.set_num_threads(threads)
+        other["score_16"] = _time(lambda: model.score(X16, t16, enc, genc), 3 * repeats, 5)[0]
+    other["train_step_20"] = _time(lambda: train_step(False), repeats, 2)[0]
+    torch.set_num_threads(previous_threads)
 
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "model.safetensors")
@@ -172,7 +175,7 @@ def run(
             "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
             "torch": torch.__version__,
-            "torch_threads": torch.get_num_threads(),
+            "torch_threads": threads,
             "device": "cpu",
         },
         "sizes": {
@@ -185,7 +188,7 @@ def run(
         },
         "times_s": times,
         "min_times_s": fastest,
-        "times_1_thread_s": one_thread,
+        f"times_{other_threads}_threads_s": other,
         "targets_s": TARGETS_S,
         "meets_targets": {k: times[k] <= v for k, v in TARGETS_S.items()},
         "parameters": n_params,
