@@ -11,6 +11,9 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 
+from manip_system.sim.tasks import SPLITS, TASKS  # light: no Drake import
+
+
 #: ``manip-system bench NAME`` -> "module:function" returning a JSON-ready dict.
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "sim": ("manip_system.sim.benchmark:run", "station real-time factor and scene-cloud timing"),
@@ -47,9 +50,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.scripted:
         raise CliError("the learned pipeline is not available yet; use --scripted")
     run_scripted_episode = _load("manip_system.demos.scripted:run_scripted_episode")
-    result = run_scripted_episode(task=args.task, seed=args.seed, meshcat=args.meshcat, record=args.record)
+    meshcat = None
+    if args.meshcat:
+        meshcat = _load("manip_system.viz.meshcat_draw:start_meshcat")()
+        print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    result = run_scripted_episode(
+        task=args.task, seed=args.seed, split=args.split, meshcat=meshcat, record=args.record
+    )
     _print_result(result, args.json)
     return 0 if result.get("success") else 1
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    if args.num_demos < 1:
+        raise CliError(f"--num-demos must be at least 1, got {args.num_demos}")
+    collect = _load("manip_system.demos.demonstrator:collect")
+    report = collect(args.task, args.num_demos, args.out, seed=args.seed, progress=not args.json)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"{report['num_demos']}/{report['requested']} demonstrations in {args.out} "
+              f"({len(report['attempts'])} attempts, {report['seconds']:.0f} s)")
+        for a in report["attempts"]:
+            if a["reason"] != "success":
+                print(f"  seed {a['seed']}: {a['reason']}")
+    return 0 if report["num_demos"] == args.num_demos else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,13 +85,22 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="run one pick-and-place episode and print its outcome")
-    run.add_argument("--task", choices=["mug_on_hanger", "bottle_on_tray"], default="mug_on_hanger")
+    run.add_argument("--task", choices=TASKS, default="mug_on_hanger")
     run.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    run.add_argument("--split", choices=SPLITS, default="default", help="scene distribution")
     run.add_argument("--scripted", action="store_true", help="ground-truth scripted grasp and place")
     run.add_argument("--meshcat", action="store_true", help="show the episode in Meshcat (localhost)")
     run.add_argument("--record", metavar="FILE.html", help="write a standalone Meshcat recording")
     run.add_argument("--json", action="store_true", help="print one JSON object")
     run.set_defaults(func=cmd_run)
+
+    collect = sub.add_parser("collect", help="record successful scripted demonstrations")
+    collect.add_argument("--task", choices=TASKS, required=True)
+    collect.add_argument("--num-demos", type=int, default=10, help="successful demos to keep (default 10)")
+    collect.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
+    collect.add_argument("--out", required=True, metavar="DIR", help="folder for demo_XXXX.npz files")
+    collect.add_argument("--json", action="store_true", help="print one JSON report")
+    collect.set_defaults(func=cmd_collect)
 
     bench = sub.add_parser("bench", help="run a benchmark and print its report")
     bench.add_argument(

@@ -148,8 +148,22 @@ def follow(runner: StationRunner, plan: Plan, *, dt: float = 0.01, settle: float
 
 
 def observe(station: Station, runner: StationRunner):
-    """The fused scene cloud at the current state (core PointCloud, world frame)."""
-    return drake_to_cloud(runner.output("scene_point_cloud"))
+    """The fused scene cloud at the current state (core PointCloud, world frame), drawn in Meshcat."""
+    cloud = drake_to_cloud(runner.output("scene_point_cloud"))
+    if station.meshcat is not None:
+        from manip_system.viz.meshcat_draw import draw_cloud
+
+        draw_cloud(station.meshcat, "scene_cloud", cloud)
+    return cloud
+
+
+def make_planner(station: Station, runner: StationRunner, task: str) -> Planner:
+    """The planner for scripted and demonstrated episodes of ``task`` in ``runner``'s diagram."""
+    config = PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task], num_seeds=8)
+    return Planner(
+        CollisionModel(runner.diagram, station.plant, station.scene_graph,
+                       iiwa=station.robot.iiwa, wsg=station.robot.wsg, config=config)
+    )
 
 
 def run_scripted_episode(
@@ -187,11 +201,7 @@ def run_scripted_episode(
     runner = StationRunner(station)
     if record and meshcat:
         meshcat.StartRecording()
-    config = PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task], num_seeds=8)
-    planner = Planner(
-        CollisionModel(runner.diagram, station.plant, station.scene_graph,
-                       iiwa=station.robot.iiwa, wsg=station.robot.wsg, config=config)
-    )
+    planner = make_planner(station, runner, task)
     out.timings["setup"] = time.perf_counter() - t_start
     runner.advance(0.3)  # let objects settle on the table
     try:

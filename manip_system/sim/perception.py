@@ -32,6 +32,27 @@ class CameraModel:
     X_WC: np.ndarray
 
 
+@dataclass(frozen=True)
+class GraspCrop:
+    """A box fixed in the gripper frame G at pose ``X_WG``: what a grasp-cloud observation keeps.
+
+    Attributes:
+        X_WG: ``[4, 4]`` pose of G in W.
+        lower, upper: box corners in G [m]; the default holds the WSG (back to 15 cm behind the
+            pads) and a held object reaching up to 26 cm beyond them along +z_G and 13 cm sideways.
+    """
+
+    X_WG: np.ndarray
+    lower: tuple[float, float, float] = (-0.13, -0.13, -0.16)
+    upper: tuple[float, float, float] = (0.13, 0.13, 0.26)
+
+    def contains(self, xyz_W: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: which world points lie in the box."""
+        X_GW = np.linalg.inv(self.X_WG)
+        p = xyz_W @ X_GW[:3, :3].T + X_GW[:3, 3]
+        return np.all((p >= np.asarray(self.lower)) & (p <= np.asarray(self.upper)), axis=1)
+
+
 def _grow(mask: np.ndarray, pixels: int) -> np.ndarray:
     """Dilate a boolean image by ``pixels`` in the 8-neighbourhood."""
     out = mask.copy()
@@ -114,10 +135,14 @@ class ScenePerception(LeafSystem):
         cameras: Sequence[CameraModel],
         robot_labels: Sequence[int],
         config: PerceptionConfig,
+        *,
+        gripper_labels: Sequence[int] = (),
     ) -> None:
         super().__init__()
         self._cameras = list(cameras)
         self._robot_labels = np.array(sorted(set(int(v) for v in robot_labels)), dtype=np.int32)
+        # The arm without the gripper: what a grasp-cloud observation removes.
+        self._arm_labels = np.setdiff1d(self._robot_labels, np.asarray(gripper_labels, dtype=np.int32))
         self._config = config
         self._ports = {}
         for cam in self._cameras:
@@ -143,20 +168,57 @@ class ScenePerception(LeafSystem):
     def config(self) -> PerceptionConfig:
         return self._config
 
-    def camera_points(self, context, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """World-frame ``(xyz, rgb)`` seen by camera ``name``, robot pixels removed, not cleaned."""
+    @property
+    def robot_labels(self) -> np.ndarray:
+        """Render labels of the arm and gripper, whose pixels never reach the scene cloud."""
+        return self._robot_labels.copy()
+
+    def camera_points(self, context, name: str, *, keep_gripper: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """World-frame ``(xyz, rgb)`` seen by camera ``name``, robot pixels removed, not cleaned.
+
+        With ``keep_gripper`` only the arm's pixels are removed (for grasp-cloud observations).
+        """
         cam = next(c for c in self._cameras if c.name == name)
         depth_port, rgb_port, label_port = self._ports[name]
         depth = np.asarray(depth_port.Eval(context).data)[..., 0]
         rgb = np.asarray(rgb_port.Eval(context).data)
         label = np.asarray(label_port.Eval(context).data)[..., 0]
-        robot = np.isin(label, self._robot_labels)
-        keep = ~_grow(robot, self._config.robot_margin_px)
+        removed = np.isin(label, self._arm_labels if keep_gripper else self._robot_labels)
+        keep = ~_grow(removed, self._config.robot_margin_px)
         return back_project(depth, rgb, cam, keep)
 
-    def scene_cloud(self, context) -> PointCloud:
-        """The fused, cropped, downsampled and cleaned scene cloud (core PointCloud, frame W)."""
-        parts = [self.camera_points(context, c.name) for c in self._cameras]
+    def _fused(self, context, keep_gripper: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        parts = [self.camera_points(context, c.name, keep_gripper=keep_gripper) for c in self._cameras]
         xyz = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3))
         rgb = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
+        return xyz, rgb
+
+    def scene_cloud(self, context, *, exclude: GraspCrop | None = None) -> PointCloud:
+        """The fused, cropped, downsampled and cleaned scene cloud (core PointCloud, frame W).
+
+        Args:
+            exclude: drop the points inside this box around the gripper (the held object).
+        """
+        xyz, rgb = self._fused(context)
+        if exclude is not None:
+            keep = ~exclude.contains(xyz)
+            xyz, rgb = xyz[keep], rgb[keep]
         return clean_cloud(xyz, rgb, self._config)
+
+    def grasp_cloud(self, context, crop: GraspCrop) -> PointCloud:
+        """The gripper and whatever it holds, as the cameras see it, in the gripper frame G.
+
+        The arm's pixels are removed, the points inside ``crop`` (a box fixed in G) are kept,
+        downsampled and cleaned like the scene cloud, and expressed in G.
+        """
+        xyz, rgb = self._fused(context, keep_gripper=True)
+        inside = crop.contains(xyz)
+        X_GW = np.linalg.inv(crop.X_WG)
+        p_G = xyz[inside] @ X_GW[:3, :3].T + X_GW[:3, 3]
+        big = 1e3  # the crop already bounds the points; no workspace crop in G
+        cfg = PerceptionConfig(
+            crop_min=(-big, -big, -big), crop_max=(big, big, big), voxel_size=self._config.voxel_size,
+            outlier_neighbors=self._config.outlier_neighbors, outlier_std_ratio=self._config.outlier_std_ratio,
+        )
+        cloud = clean_cloud(p_G, rgb[inside], cfg)
+        return PointCloud(cloud.xyz, cloud.rgb, "G")

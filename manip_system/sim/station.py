@@ -288,7 +288,10 @@ def build_station(scenario: Scenario, *, meshcat: Meshcat | None = None, cameras
     if cameras and scenario.cameras:
         sensors, cams = _add_cameras(builder, scene_graph, scenario)
         labels = robot_render_labels(plant, scene_graph, [robot.iiwa, robot.wsg])
-        perception = builder.AddNamedSystem("perception", ScenePerception(cams, labels, scenario.perception))
+        gripper = robot_render_labels(plant, scene_graph, [robot.wsg])
+        perception = builder.AddNamedSystem(
+            "perception", ScenePerception(cams, labels, scenario.perception, gripper_labels=gripper)
+        )
         for sensor, cam in zip(sensors, cams):
             n = cam.name
             builder.Connect(sensor.depth_image_32F_output_port(), perception.GetInputPort(f"{n}.depth_image"))

@@ -79,7 +79,7 @@ def test_cloud_has_no_robot_points(observed) -> None:
     assert any(
         np.isin(
             np.asarray(station.diagram.GetOutputPort(f"{c.name}.label_image").Eval(context).data),
-            station.perception._robot_labels,
+            station.perception.robot_labels,
         ).any()
         for c in station.cameras
     )
