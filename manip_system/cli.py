@@ -13,7 +13,6 @@ from collections.abc import Callable, Sequence
 
 from manip_system.sim.tasks import SPLITS, TASKS  # light: no Drake import
 
-
 #: ``manip-system bench NAME`` -> "module:function" returning a JSON-ready dict.
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "sim": ("manip_system.sim.benchmark:run", "station real-time factor and scene-cloud timing"),
