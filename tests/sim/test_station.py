@@ -36,7 +36,22 @@ def fix_inputs(station, context, q=None, wsg=0.1):
     d.GetInputPort("wsg.force_limit").FixValue(context, [40.0])
 
 
-def unconnected_inputs(diagram) -> list[str]:
+def _optional_plant_port(plant, name: str) -> bool:
+    """MultibodyPlant inputs that Drake treats as zero when unconnected and that we do not use:
+    applied forces, the whole-plant actuation, PD desired states, and the actuation of model
+    instances without actuators."""
+    if name in ("actuation", "applied_generalized_force", "applied_spatial_force") or name.endswith(
+        "_desired_state"
+    ):
+        return True
+    if name.endswith("_actuation"):
+        instance = plant.GetModelInstanceByName(name[: -len("_actuation")])
+        return plant.num_actuated_dofs(instance) == 0
+    return False
+
+
+def unconnected_inputs(diagram, plant) -> list[str]:
+    """Required input ports of the diagram's subsystems that are neither connected nor exported."""
     connected = set(diagram.connection_map().keys())
     exported = set()
     for i in range(diagram.num_input_ports()):
@@ -47,8 +62,11 @@ def unconnected_inputs(diagram) -> list[str]:
         for k in range(system.num_input_ports()):
             port = system.get_input_port(k)
             key = (system, port.get_index())
-            if key not in connected and key not in exported:
-                missing.append(f"{system.get_name()}.{port.get_name()}")
+            if key in connected or key in exported:
+                continue
+            if system is plant and _optional_plant_port(plant, port.get_name()):
+                continue
+            missing.append(f"{system.get_name()}.{port.get_name()}")
     return missing
 
 
@@ -66,7 +84,7 @@ def test_every_scenario_builds_with_named_ports(path: Path) -> None:
     for cam in station.cameras:
         for kind in ("rgb_image", "depth_image", "label_image", "point_cloud"):
             assert d.HasOutputPort(f"{cam.name}.{kind}")
-    assert unconnected_inputs(d) == []
+    assert unconnected_inputs(d, station.plant) == []
     assert station.plant.time_step() <= 0.002
     for spec in station.scenario.objects:
         assert station.plant.HasModelInstanceNamed(spec.name)
@@ -144,3 +162,58 @@ def test_bad_values_are_rejected() -> None:
         load_scenario({"time_step": "fast"})
     with pytest.raises(ConfigError, match="unique"):
         load_scenario({"objects": [{"name": "a", "family": "box"}, {"name": "a", "family": "box"}]})
+
+
+def test_object_from_a_model_file(tmp_path: Path) -> None:
+    from manip_system.sim.objects import Mug
+
+    sdf = Mug().write_sdf(tmp_path / "my_mug.sdf", "my_mug")
+    scenario = load_scenario(
+        {
+            "name": "file_object",
+            "objects": [{"name": "thing", "family": "file", "file": str(sdf), "pose": {"xyz": [0.55, 0.0, 0.05]}}],
+        }
+    )
+    station = build_station(scenario, cameras=False)
+    assert station.plant.HasModelInstanceNamed("thing")
+    sim = Simulator(station.diagram)
+    ctx = sim.get_mutable_context()
+    fix_inputs(station, ctx)
+    sim.AdvanceTo(0.6)
+    plant = station.plant
+    body = plant.get_body(plant.GetBodyIndices(station.objects["thing"])[0])
+    p = plant.EvalBodyPoseInWorld(plant.GetMyContextFromRoot(ctx), body).translation()
+    # Dropped from 5 cm, it rests on the table where it was put.
+    assert p[2] == pytest.approx(0.0, abs=3e-3)
+    assert np.allclose(p[:2], [0.55, 0.0], atol=0.01)
+
+
+def test_meshcat_recording_is_written(tmp_path: Path) -> None:
+    from manip_system.viz.meshcat_draw import save_recording, start_meshcat
+
+    meshcat = start_meshcat()
+    station = build_station(load_scenario("empty"), meshcat=meshcat, cameras=False)
+    sim = Simulator(station.diagram)
+    ctx = sim.get_mutable_context()
+    fix_inputs(station, ctx)
+    meshcat.StartRecording()
+    sim.AdvanceTo(0.3)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    html = save_recording(meshcat, tmp_path / "episode.html").read_text()
+    assert meshcat.web_url().startswith("http://localhost")
+    assert len(html) > 100_000 and "<html" in html.lower()
+    assert "iiwa" in html  # the robot's geometry paths are in the recording
+
+
+def test_unconnected_input_detection_reports_a_dangling_port() -> None:
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Adder, ConstantVectorSource
+
+    builder = DiagramBuilder()
+    adder = builder.AddNamedSystem("adder", Adder(2, 1))
+    src = builder.AddSystem(ConstantVectorSource([1.0]))
+    builder.Connect(src.get_output_port(), adder.get_input_port(0))
+    builder.ExportOutput(adder.get_output_port(), "sum")
+    assert unconnected_inputs(builder.Build(), MultibodyPlant(0.0)) == ["adder.u1"]
