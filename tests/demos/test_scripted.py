@@ -31,4 +31,5 @@ def test_scripted_episode(task: str, seed: int) -> None:
     assert out["success"] and out["reason"] == "success"
     for key in ("perception", "planning", "execution", "total"):
         assert out["timings"][key] > 0.0
-    assert set(out["instances"]) >= {"mug", "hanger"} if task == "mug_on_hanger" else {"bottle", "tray"}
+    expected = {"mug", "hanger"} if task == "mug_on_hanger" else {"bottle", "tray"}
+    assert set(out["instances"]) >= expected
