@@ -76,6 +76,42 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0 if report["num_demos"] == args.num_demos else 1
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    demos_dir = Path(args.demos)
+    if not demos_dir.is_dir():
+        raise CliError(f"--demos {demos_dir} is not a folder of demo_XXXX.npz files")
+    dataset = importlib.import_module("manip_system.learning.dataset")
+    train_mod = importlib.import_module("manip_system.learning.train")
+    demos = dataset.load_demos(demos_dir)
+    if not demos:
+        raise CliError(f"no demonstrations (*.npz) in {demos_dir}")
+    tasks = {d.task for d in demos}
+    if tasks != {args.task}:
+        raise CliError(f"{demos_dir} holds demonstrations of {sorted(tasks)}, not {args.task}")
+    overrides = {"seed": args.seed, "device": args.device}
+    if args.steps is not None:
+        overrides["steps"] = args.steps
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise CliError("--device cuda asked for, but torch sees no CUDA device")
+    config = train_mod.TrainConfig(**overrides)
+    report = train_mod.train(
+        demos, args.stage, args.out, config, resume=args.resume, progress=not args.json
+    )
+    if args.json:
+        print(json.dumps({k: v for k, v in report.items() if k != "loss_curve"}, default=str))
+    else:
+        print(
+            f"{args.task}/{args.stage}: {report['steps']} steps in {report['wall_s']:.0f} s "
+            f"({report['steps_per_s']:.2f} steps/s), final loss {report['final_loss']:.4f} -> {args.out}"
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="manip-system",
@@ -100,6 +136,18 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--out", required=True, metavar="DIR", help="folder for demo_XXXX.npz files")
     collect.add_argument("--json", action="store_true", help="print one JSON report")
     collect.set_defaults(func=cmd_collect)
+
+    train = sub.add_parser("train", help="train a pick or place model from demonstrations")
+    train.add_argument("--task", choices=TASKS, required=True)
+    train.add_argument("--stage", choices=("pick", "place"), required=True)
+    train.add_argument("--demos", required=True, metavar="DIR", help="folder written by `collect`")
+    train.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
+    train.add_argument("--steps", type=int, default=None, help="optimizer steps (default: TrainConfig)")
+    train.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--resume", action="store_true", help="continue from --out if it exists")
+    train.add_argument("--json", action="store_true", help="print one JSON report")
+    train.set_defaults(func=cmd_train)
 
     bench = sub.add_parser("bench", help="run a benchmark and print its report")
     bench.add_argument(
