@@ -135,7 +135,7 @@ def run(
             repeats,
             2,
         )
-    opt = torch.optim.Adam(model.parameters(), lr=3e-4)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-4, foreach=True)
 
     def train_step(rebuild_graph: bool) -> float:
         t = torch.rand(20, generator=gen) * 0.99 + 0.01

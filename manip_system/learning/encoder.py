@@ -146,6 +146,8 @@ class _SlotIndex:
 SLOT_INDEX = _SlotIndex()
 #: Indicator of the scalar slot, ``[9]``.
 _SLOT0 = Constant(torch.eye(9, dtype=torch.float64)[0])
+_EYE9 = Constant(torch.eye(9, dtype=torch.float64))
+_EYES = tuple(Constant(torch.eye(2 * l + 1, dtype=torch.float64)) for l in range(3))
 
 
 class EquivariantLinear(nn.Module):
@@ -164,13 +166,14 @@ class EquivariantLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x [N, c_in, K]`` → ``[N, c_out, K]`` with K in {1, 9}."""
-        K = x.shape[-1]
-        W = (
-            self.weight[:1]
-            if K == 1
-            else torch.index_select(self.weight, 0, SLOT_INDEX.like_index(x))
-        )
-        y = torch.einsum("nck,kcd->ndk", x, W)
+        N, C, K = x.shape
+        if K == 1:
+            y = (x[..., 0] @ self.weight[0])[..., None]
+        else:  # one GEMM with the block-diagonal weight W_l(k) ⊗ δ_kk' (no permuted copies)
+            W9 = torch.index_select(self.weight, 0, SLOT_INDEX.like_index(x))  # [9, C, D]
+            eye = _EYE9.like(x)
+            Wbig = (W9.permute(1, 0, 2)[:, :, :, None] * eye[None, :, None, :]).reshape(C * 9, -1)
+            y = (x.reshape(N, C * 9) @ Wbig).view(N, -1, 9)
         if self.bias is not None:
             y = y + self.bias[:, None] * _SLOT0.like(x)[:K]
         return y
@@ -289,19 +292,21 @@ class PointConv(nn.Module):
         super().__init__()
         paths = _paths(l_in_max)
         k_in = (l_in_max + 1) ** 2
-        cols = []  # (path index, component of l_out)
-        for p, (_, _, c) in enumerate(paths):
-            cols += [(p, m) for m in range(2 * c + 1)]
-        C = torch.zeros(9, k_in, len(cols), dtype=torch.float64)
+        # Clebsch-Gordan blocks, one per output l: columns (path, component), paths sorted by l_out.
+        n_cols = sum(2 * c + 1 for *_, c in paths)
+        C = torch.zeros(9, k_in, n_cols, dtype=torch.float64)
         col = 0
         for a, b, c in paths:
             w3j = o3.wigner_3j(a, b, c, dtype=torch.float64) * math.sqrt(2 * c + 1)  # [a, b, c]
             n = 2 * c + 1
             C[L_SLICE[b], L_SLICE[a], col : col + n] = w3j.permute(1, 0, 2)
             col += n
-        self.cg = Constant(C.reshape(9, -1))
+        starts = [0]
+        for l in range(3):
+            starts.append(starts[-1] + sum(2 * c + 1 for *_, c in paths if c == l))
+        self.cg = [Constant(C[:, :, starts[l] : starts[l + 1]].reshape(9, -1)) for l in range(3)]
         self.n_paths_l = [sum(1 for *_, c in paths if c == l) for l in range(3)]
-        self.k_in, self.n_cols, self.n_paths, self.c_mid = k_in, len(cols), len(paths), c_mid
+        self.k_in, self.n_paths, self.c_mid = k_in, len(paths), c_mid
         self.pre = EquivariantLinear(c_in, c_mid)
         self.radial = nn.Sequential(
             nn.Linear(n_radial, radial_hidden),
@@ -326,34 +331,21 @@ class PointConv(nn.Module):
         self, h_src: torch.Tensor, edges: EdgeFeatures, h_skip: torch.Tensor | None = None
     ) -> torch.Tensor:
         """``h_src [N_j, c_in, k_in]`` → ``[N_i, c_out, 9]``."""
-        E = edges.i.shape[0]
+        E, c, N = edges.i.shape[0], self.c_mid, edges.n_dst
         x = torch.index_select(self.pre(h_src), 0, edges.j)  # [E, c_mid, k_in]
-        Z = (edges.sh @ self.cg.like(edges.sh)).view(E, self.k_in, self.n_cols)  # [E, k_in, cols]
-        w = self.radial(edges.rbf).view(E, self.c_mid, self.n_paths) * edges.cutoff[:, None, None]
-        n0, n1, n2 = self.n_paths_l
-        w = torch.cat(  # one weight per (channel, path), repeated over the 2l+1 components
-            [
-                w[..., :n0],
-                w[..., n0 : n0 + n1, None]
-                .expand(E, self.c_mid, n1, 3)
-                .reshape(E, self.c_mid, 3 * n1),
-                w[..., n0 + n1 :, None].expand(E, self.c_mid, n2, 5).reshape(E, self.c_mid, 5 * n2),
-            ],
-            dim=-1,
-        )
-        msg = (x * Z if self.k_in == 1 else torch.bmm(x, Z)) * w  # [E, c_mid, cols]
-        agg = msg.new_zeros(edges.n_dst, self.c_mid * self.n_cols).index_add_(
-            0, edges.i, msg.reshape(E, -1)
-        )
-        agg = agg.view(edges.n_dst, self.c_mid, self.n_cols) * self.norm
-        N, out, gate_in, start = edges.n_dst, [], None, 0
+        w = self.radial(edges.rbf).view(E, c, self.n_paths) * edges.cutoff[:, None, None]
+        out, gate_in, p0 = [], None, 0
         for l, n in enumerate(self.n_paths_l):
-            width = n * (2 * l + 1)
-            x_l = agg[:, :, start : start + width].reshape(N, self.c_mid * n, 2 * l + 1)
-            start += width
-            out.append(torch.einsum("nck,cd->ndk", x_l, self.post[l]))
+            d = 2 * l + 1
+            Z = (edges.sh @ self.cg[l].like(edges.sh)).view(E, self.k_in, n * d)  # [E, k_in, n d]
+            m = x * Z if self.k_in == 1 else torch.bmm(x, Z)  # [E, c, n d]
+            m = m.view(E, c, n, d) * w[:, :, p0 : p0 + n, None]  # one weight per (channel, path)
+            p0 += n
+            agg = m.new_zeros(N, c * n * d).index_add_(0, edges.i, m.view(E, -1)) * self.norm
+            # per-l channel mix as one GEMM with post[l] ⊗ I_d
+            out.append((agg @ torch.kron(self.post[l], _EYES[l].like(agg))).view(N, self.c_out, d))
             if l == 0:
-                gate_in = x_l[..., 0]
+                gate_in = agg
         y = torch.cat(out, dim=-1)
         y = torch.cat([y[..., :1] + self.post_bias[:, None], y[..., 1:]], dim=-1)
         g = self.post_gate(gate_in)
