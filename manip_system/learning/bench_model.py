@@ -1,8 +1,9 @@
 """Benchmark of the score model (``manip-system bench model --json``).
 
 On a synthetic 2k-point scene (a table with two objects, in W) and a 300-point gripper cloud (in G)
-it times, as medians over repeats on the current machine (``min_times_s``: the fastest repeat,
-a better guide on a machine shared with other jobs):
+it times, as medians over repeats on the current machine (``min_times_s``: the fastest repeat;
+``cpu_times_s``: median CPU time of this process, which with one thread approximates the wall
+time of an idle machine when the CPU is shared with other jobs):
 
 - ``prepare_scene``: farthest-point sampling and radius graphs (no learned parts);
 - ``encode_scene``: the whole per-observation encoding, graph included;
@@ -73,16 +74,17 @@ def synthetic_gripper(n: int = 300, seed: int = 1) -> PointCloud:
     return PointCloud(xyz.float(), torch.full((n, 3), 0.3))
 
 
-def _time(fn: Callable[[], object], repeats: int, warmup: int) -> tuple[float, float]:
-    """(median, minimum) wall time of ``fn`` over ``repeats`` calls after ``warmup`` calls."""
+def _time(fn: Callable[[], object], repeats: int, warmup: int) -> tuple[float, float, float]:
+    """(median wall, minimum wall, median process CPU) time of ``fn`` over ``repeats`` calls."""
     for _ in range(warmup):
         fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), min(wall), statistics.median(cpu)
 
 
 def run(
@@ -119,9 +121,10 @@ def run(
         genc = model.encode_grasp(grasp)
     times: dict[str, float] = {}
     fastest: dict[str, float] = {}
+    cpu: dict[str, float] = {}
 
     def measure(name: str, fn: Callable[[], object], repeats: int, warmup: int) -> None:
-        times[name], fastest[name] = _time(fn, repeats, warmup)
+        times[name], fastest[name], cpu[name] = _time(fn, repeats, warmup)
 
     measure("prepare_scene", lambda: model.prepare_scene(scene), repeats, 2)
     with torch.no_grad():
@@ -188,6 +191,7 @@ def run(
         },
         "times_s": times,
         "min_times_s": fastest,
+        "cpu_times_s": cpu,
         f"times_{other_threads}_threads_s": other,
         "targets_s": TARGETS_S,
         "meets_targets": {k: times[k] <= v for k, v in TARGETS_S.items()},
