@@ -1,22 +1,35 @@
 """Sampling gripper poses from a score model: annealed Langevin dynamics on SE(3), and ranking.
 
 Sampler. ``P`` particles start from broad noise: rotations uniform (Haar), positions of G uniform in
-the scene cloud's axis-aligned bounding box grown by :attr:`SamplerConfig.init_margin`. At each
-time ``t`` of the decreasing schedule (:class:`~manip_system.learning.schedules.SamplerStage`,
-t ≈ 1 → 0.01) every particle moves in its body frame,
+the scene cloud's axis-aligned bounding box grown by :attr:`SamplerConfig.init_margin`. Along the
+decreasing schedule (:class:`~manip_system.learning.schedules.SamplerStage`, t ≈ 1 → 0.01) every
+particle moves in its body frame,
 
-    X ← X · exp(ξ),   ξ_ω = a_ω s_ω + √(2 a_ω) z_ω,   ξ_v = a_v s_v + √(2 a_v) z_v,
+    X ← X · exp(ξ),   ξ_ω = c a_ω s_ω + √(k a_ω) z_ω,   ξ_v = c a_v s_v + √(k a_v) z_v,
 
-with ``(s_ω, s_v)`` the model's body-frame score at t, ``z ~ N(0, I)`` and step sizes preconditioned
-by the kernel's own spread at t: ``a_ω = λ · 2ε(t)`` (IGSO(3) per-axis variance, rad²) and
-``a_v = λ · σ(t)²`` (m²), ``λ = step_scale``. The drifts are clipped to ``max_rotation_step`` rad
-and ``max_translation_steps · σ(t)`` m (a safety net against wild scores far from the data). A last
-noise-free stage takes ``final_steps`` gradient steps at the last time. One scene encoding and one
-grasp encoding serve every step and every particle (a batched ``score`` call per step).
+with ``(s_ω, s_v)`` the model's body-frame score at t and ``z ~ N(0, I)``. Step sizes are
+preconditioned by the kernel's own variances, ``var_ω(t) = 2ε(t)`` (IGSO(3) per-axis variance,
+rad²) and ``var_v(t) = σ(t)²`` (m²), so rotation and translation move at their own scales:
 
-Two schedules are provided: :data:`FAST` (40 annealed steps + 10 noise-free, the default of
-:class:`~manip_system.learning.pose_model.PoseModel`) and :data:`FULL` (500 + 50, the reference's
-annealed Langevin); :func:`compare_samplers` measures one against the other.
+- ``method="langevin"`` (annealed Langevin dynamics): at every time, ``a = λ·var(t)``,
+  ``λ = step_scale``, c = 1, k = 2 (times ``noise_scale²``);
+- ``method="reverse_sde"`` (the reverse-time SDE of the forward kernel, Euler–Maruyama): one step
+  per interval [t', t] of the schedule, ``a = var(t) − var(t')``, c = 1, k = 1;
+- ``method="ode"`` (the probability-flow ODE): the same a, c = ½, no noise.
+
+Drifts are clipped to ``max_rotation_step`` rad and ``max_translation_steps · σ(t)`` m (a safety net
+against wild scores far from the data). A last noise-free stage takes ``final_steps`` gradient
+steps ``a = final_step_scale · var(t_end)`` at the last time. One scene encoding and one grasp
+encoding serve every step and every particle (one batched ``score`` call per step).
+
+Two schedules are provided: :data:`FAST`, the default of
+:class:`~manip_system.learning.pose_model.PoseModel` (reverse SDE, 39 steps + 10 noise-free), and
+:data:`FULL` (annealed Langevin, 500 + 50). The reverse SDE injects only the variance the kernel
+sheds (its noise adds up to σ(1) in total), while annealed Langevin re-injects ``2λ·var(t)`` at
+every time; with a learned score that is weak far from the demonstrations, Langevin particles with
+large λ drift away from the scene (measured: λ = 0.05 over 500 steps leaves most of them > 0.3 m
+away, λ = 0.01 keeps them), which is why FULL uses λ = 0.01. :func:`compare_samplers` measures one
+schedule against the other; against an exact score both find every mode (tests).
 
 Ranking. The ranking score of a sample is the density of its cluster: the fraction of all samples
 within ``cluster_translation`` (1 cm) and ``cluster_rotation_deg`` (5°) of it (itself included),
@@ -32,7 +45,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 import torch
@@ -70,6 +83,10 @@ class SamplerConfig:
 
     Attributes:
         stages: the decreasing time schedule (consecutive stages).
+        method: "langevin" (annealed Langevin, step ``λ·var(t)`` at every time), "reverse_sde"
+            (the reverse-time SDE, one step per interval sized by the kernel variance shed in it,
+            ``var(t_i) − var(t_{i+1})``), or "ode" (the probability-flow ODE: half that drift,
+            no noise). ``var`` is 2ε(t) for rotation and σ(t)² for translation.
         step_scale: λ, the step as a fraction of the kernel variance at t (0 < λ <= 1).
         noise_scale: multiplies the Langevin noise (1 = exact Langevin; < 1 = lower temperature).
         final_steps: noise-free steps at the last time (0 disables the stage).
@@ -83,6 +100,7 @@ class SamplerConfig:
     """
 
     stages: tuple[SamplerStage, ...] = field(default_factory=_fast_stages)
+    method: Literal["langevin", "reverse_sde", "ode"] = "reverse_sde"
     step_scale: float = 0.5
     noise_scale: float = 1.0
     final_steps: int = 10
@@ -98,6 +116,10 @@ class SamplerConfig:
         if len(self.stages) == 0 or not all(isinstance(s, SamplerStage) for s in self.stages):
             raise ValueError("SamplerConfig.stages must hold at least one SamplerStage")
         sampler_schedule(self.stages)  # validates the order of the stages
+        if self.method not in ("langevin", "reverse_sde", "ode"):
+            raise ValueError(
+                f"SamplerConfig.method must be 'langevin', 'reverse_sde' or 'ode', got {self.method!r}"
+            )
         for name in ("step_scale", "final_step_scale"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 < v <= 1:
@@ -126,14 +148,27 @@ class SamplerConfig:
     @property
     def num_evaluations(self) -> int:
         """Score evaluations per call (each batched over the particles)."""
-        return sum(s.n_steps for s in self.stages) + self.final_steps
+        return len(self.step_times()) + self.final_steps
+
+    def step_times(self) -> list[tuple[float, float]]:
+        """``(t, t_next)`` of every annealed step: ``(t, t)`` for each time (Langevin), or each
+        decreasing pair of consecutive times of the joined stages (reverse SDE, ODE)."""
+        times = torch.cat(sampler_schedule(self.stages)).tolist()
+        if self.method == "langevin":
+            return [(t, t) for t in times]
+        return [(a, b) for a, b in zip(times[:-1], times[1:]) if b < a]
 
 
-#: Default: 40 annealed steps from t = 1 to 0.01 and 10 noise-free steps.
+#: Default: the reverse-time SDE over 40 times from t = 1 to 0.01 (39 steps) and 10 noise-free
+#: steps (49 score evaluations).
 FAST = SamplerConfig()
-#: The full schedule: 500 annealed steps (λ = 0.1) and 50 noise-free steps.
+#: The full annealed Langevin schedule: 500 times from t = 1 to 0.01 (λ = 0.01) and 50 noise-free
+#: steps (550 score evaluations).
 FULL = SamplerConfig(
-    stages=(SamplerStage(t_start=1.0, t_end=0.01, n_steps=500),), step_scale=0.1, final_steps=50
+    stages=(SamplerStage(t_start=1.0, t_end=0.01, n_steps=500),),
+    method="langevin",
+    step_scale=0.01,
+    final_steps=50,
 )
 
 
@@ -181,29 +216,44 @@ def langevin(
     P = X.shape[0]
     dev, dt = model.device, model.dtype
 
-    def step(t: float, lam: float, noise: float) -> tuple[Tensor, Tensor]:
+    def var(t: float) -> tuple[float, float]:
+        """Kernel variances at t: rotation 2ε(t) [rad²], translation σ(t)² [m²]."""
+        tt = torch.tensor(t, dtype=torch.float64)
+        return 2 * float(kernel.eps(tt)), float(kernel.sigma(tt)) ** 2
+
+    def step(
+        t: float, a_w: float, a_v: float, drift: float, noise_var: float
+    ) -> tuple[Tensor, Tensor]:
+        """X ← X·exp(drift·a·s + √(noise_var·a)·z) per component, a = (a_w, a_v)."""
         nonlocal X
         tt = torch.full((P,), t, dtype=torch.float64)
         s_w, s_v = model.score(X.to(dev, dt), tt.to(dev, dt), encoding, grasp)
         s_w, s_v = s_w.detach().to("cpu", torch.float64), s_v.detach().to("cpu", torch.float64)
-        a_w = lam * 2 * float(kernel.eps(torch.tensor(t)))
-        sig = float(kernel.sigma(torch.tensor(t)))
-        a_v = lam * sig**2
-        xi_w = _clip(a_w * s_w, config.max_rotation_step)
-        xi_v = _clip(a_v * s_v, config.max_translation_steps * sig)
-        if noise > 0:
+        sig = math.sqrt(var(t)[1])
+        xi_w = _clip(drift * a_w * s_w, config.max_rotation_step)
+        xi_v = _clip(drift * a_v * s_v, config.max_translation_steps * sig)
+        if noise_var > 0:
             z = torch.randn(P, 6, generator=generator, dtype=torch.float64)
-            xi_w = xi_w + noise * math.sqrt(2 * a_w) * z[:, :3]
-            xi_v = xi_v + noise * math.sqrt(2 * a_v) * z[:, 3:]
+            xi_w = xi_w + math.sqrt(noise_var * a_w) * z[:, :3]
+            xi_v = xi_v + math.sqrt(noise_var * a_v) * z[:, 3:]
         X = X @ se3.se3_exp(torch.cat((xi_w, xi_v), dim=-1))
         return s_w, s_v
 
     s_w = s_v = torch.zeros(P, 3, dtype=torch.float64)
-    for times in sampler_schedule(config.stages):
-        for t in times.tolist():
-            s_w, s_v = step(t, config.step_scale, config.noise_scale)
+    n2 = config.noise_scale**2
+    for t, t_next in config.step_times():
+        (w0, v0), (w1, v1) = var(t), var(t_next)
+        if config.method == "langevin":
+            lam = config.step_scale
+            s_w, s_v = step(t, lam * w0, lam * v0, 1.0, 2 * n2)
+        elif config.method == "reverse_sde":  # sized by the variance the kernel sheds in [t', t]
+            s_w, s_v = step(t, w0 - w1, v0 - v1, 1.0, n2)
+        else:  # probability-flow ODE
+            s_w, s_v = step(t, w0 - w1, v0 - v1, 0.5, 0.0)
+    w, v = var(config.t_end)
+    lam = config.final_step_scale
     for _ in range(config.final_steps):
-        s_w, s_v = step(config.t_end, config.final_step_scale, 0.0)
+        s_w, s_v = step(config.t_end, lam * w, lam * v, 1.0, 0.0)
     # re-orthonormalise the rotations (float64 drift over hundreds of products is ~1e-14)
     U, _, Vh = torch.linalg.svd(X[:, :3, :3])
     X[:, :3, :3] = U @ Vh

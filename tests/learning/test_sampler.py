@@ -48,7 +48,7 @@ def test_fast_sampler_concentrates_on_the_modes(setup) -> None:
     assert X.shape == (32, 4, 4) and X.dtype == np.float64
     hit = accuracy(X, modes.numpy(), translation=0.005, rotation_deg=2.0)
     assert hit.mean() >= 0.9  # nearly every particle ends within 5 mm / 2° of a mode
-    assert info["distinct"] >= 2 and info["num_evaluations"] == 50
+    assert info["distinct"] >= 2 and info["num_evaluations"] == 49
     top2 = torch.as_tensor(X[:2])
     assert (
         accuracy(top2[:1].numpy(), modes[:1].numpy())[0]
@@ -60,6 +60,16 @@ def test_fast_sampler_concentrates_on_the_modes(setup) -> None:
     assert np.array_equal(X, X_again) and np.array_equal(scores, scores_again)
 
 
+@pytest.mark.parametrize("method", ["langevin", "ode"])
+def test_other_methods_concentrate_on_the_modes(setup, method: str) -> None:
+    scene, grasp, modes = setup
+    model = AnalyticScore(scene.xyz, modes, kernel=KERNEL)
+    cfg = SamplerConfig(method=method, num_particles=24)
+    X, _, info = sample_poses(model, scene, grasp, 24, cfg, KERNEL, seed=1)
+    assert accuracy(X, modes.numpy(), translation=0.005, rotation_deg=2.0).mean() >= 0.9
+    assert info["distinct"] >= 2 and info["num_evaluations"] == (50 if method == "langevin" else 49)
+
+
 def test_langevin_stationary_spread_matches_the_target(setup) -> None:
     """At a fixed time the chain samples the target: drift a·s and noise √(2a) are balanced in
     rotation (a = λ·2ε(t)) and in translation (a = λ·σ(t)²); a wrong factor in either shows."""
@@ -67,7 +77,9 @@ def test_langevin_stationary_spread_matches_the_target(setup) -> None:
     model = AnalyticScore(scene.xyz, modes[:1], kernel=KERNEL)
     t = 0.005
     stage = SamplerStage(t_start=t * 1.001, t_end=t, n_steps=300, spacing="linear")
-    cfg = SamplerConfig(stages=(stage,), step_scale=0.05, final_steps=0, num_particles=300)
+    cfg = SamplerConfig(
+        stages=(stage,), method="langevin", step_scale=0.05, final_steps=0, num_particles=300
+    )
     enc = model.encode_scene(scene)
     X, _, _ = langevin(
         model, enc, None, modes[:1].expand(300, 4, 4), cfg, KERNEL, torch.Generator().manual_seed(1)
@@ -86,14 +98,16 @@ def test_langevin_stationary_spread_matches_the_target(setup) -> None:
 def test_fast_agrees_with_a_longer_schedule(setup) -> None:
     scene, grasp, modes = setup
     model = AnalyticScore(scene.xyz, modes, kernel=KERNEL)
-    longer = SamplerConfig(stages=(SamplerStage(1.0, 0.01, 200),), step_scale=0.2, final_steps=20)
+    longer = SamplerConfig(
+        stages=(SamplerStage(1.0, 0.01, 200),), method="langevin", step_scale=0.2, final_steps=20
+    )
     report = compare_samplers(
         model, scene, grasp, KERNEL, full=longer, k=10, seed=3, targets=modes.numpy()
     )
     assert report["fast"]["top1_hit"] and report["full"]["top1_hit"]
     assert report["fast"]["topk_hit_fraction"] >= 0.9 and report["full"]["topk_hit_fraction"] >= 0.9
     assert report["fast_top1_in_full"]
-    assert report["full"]["num_evaluations"] == 220 and report["fast"]["num_evaluations"] == 50
+    assert report["full"]["num_evaluations"] == 220 and report["fast"]["num_evaluations"] == 49
 
 
 def _cluster(
@@ -141,4 +155,6 @@ def test_sampler_config_validation() -> None:
         SamplerConfig(stages=())
     with pytest.raises(ValueError, match="SamplerConfig.cluster_translation"):
         SamplerConfig(cluster_translation=-0.01)
-    assert FAST.num_evaluations == 50 and FAST.t_end == 0.01
+    assert FAST.num_evaluations == 49 and FAST.t_end == 0.01 and FAST == SamplerConfig()
+    with pytest.raises(ValueError, match="SamplerConfig.method"):
+        SamplerConfig(method="euler")
