@@ -1,0 +1,69 @@
+"""Choosing the direction of the final placing motion from the clouds alone (no ground truth).
+
+A proposer gives only the release pose X_WG. How to arrive there matters: a mug's handle must thread
+along the peg, a bottle must come down into the tray over its rim. The planner does not check the held
+object on the final placing motion (it is meant to touch its target there), so the direction is
+chosen here: every direction of a fixed set is scored by sweeping the observed moving points (the
+grasp cloud O_e: gripper plus held object, in G) back from the release pose over the pre-place
+distance and counting the scene points they pass within ``radius`` of (the last ``contact`` metres,
+where touching is expected, are not counted). The least-blocked directions come first; ties keep the
+set's order, whose first entry is "from above" (the planner's default).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def candidate_directions(num_yaw: int = 12, elevations: tuple[float, ...] = (0.0, -0.4)) -> np.ndarray:
+    """``[D, 3]`` unit motion directions: straight down first, then ``num_yaw`` headings per elevation [rad]
+    (negative elevation: moving downwards)."""
+    dirs = [np.array([0.0, 0.0, -1.0])]
+    for el in elevations:
+        for k in range(num_yaw):
+            a = 2 * np.pi * k / num_yaw
+            dirs.append(np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)]))
+    return np.stack(dirs)
+
+
+def rank_approaches(
+    X_WG: np.ndarray,
+    moving_xyz_G: np.ndarray,
+    scene_xyz_W: np.ndarray,
+    *,
+    offset: float = 0.10,
+    contact: float = 0.015,
+    radius: float = 0.004,
+    steps: int = 12,
+    directions: np.ndarray | None = None,
+) -> list[tuple[np.ndarray, int]]:
+    """Directions of the final placing motion, least blocked first.
+
+    Args:
+        X_WG: ``[4, 4]`` release pose of G.
+        moving_xyz_G: ``[M, 3]`` points that move with the gripper (gripper and held object) in G [m].
+        scene_xyz_W: ``[N, 3]`` scene points in W [m] (without the moving points).
+        offset: pre-place distance swept back from the release pose [m].
+        contact: the last part of the motion that is not scored [m].
+        radius: a scene point within this distance of a swept point counts as blocking [m].
+        steps: sweep samples between ``contact`` and ``offset``.
+        directions: ``[D, 3]`` unit directions (default :func:`candidate_directions`).
+
+    Returns:
+        ``(direction [3], blocking count)`` pairs sorted by count (stable).
+    """
+    dirs = candidate_directions() if directions is None else np.asarray(directions, dtype=np.float64)
+    moving = np.asarray(moving_xyz_G, dtype=np.float64).reshape(-1, 3)
+    scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
+    if len(moving) == 0 or len(scene) == 0:
+        return [(d, 0) for d in dirs]
+    p_W = moving @ X_WG[:3, :3].T + X_WG[:3, 3]
+    shifts = np.linspace(contact, offset, steps)
+    out = []
+    for d in dirs:
+        swept = (p_W[None] - shifts[:, None, None] * d).reshape(-1, 3)
+        dist, _ = cKDTree(swept).query(scene, distance_upper_bound=radius)
+        out.append((d, int(np.isfinite(dist).sum())))
+    order = np.argsort([c for _, c in out], kind="stable")
+    return [out[i] for i in order]

@@ -1,0 +1,297 @@
+"""The full stack in one diagram: station (plant, controllers, cameras), observer, proposer, supervisor,
+planner and the ruckig plan executor, and one episode run on it with physical success judged.
+
+Wiring::
+
+    station.{iiwa.position_measured, wsg.state_measured} ──> supervisor
+    station.NAME.{depth,rgb,label}_image ──> observer ──observation──> supervisor
+    supervisor ──observation_request──> observer
+    supervisor ──proposal_request──> proposer ──proposals──> supervisor
+    supervisor ──plan──> executor ──{iiwa.position, wsg.position, wsg.force_limit}──> station
+    executor.{progress, iiwa.position} ──> supervisor
+
+Exported: ``status`` (the supervisor's state) and ``plan``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+
+from manip_system.eval import success
+from manip_system.planning.collision import CollisionModel
+from manip_system.planning.config import PlannerConfig
+from manip_system.planning.executor import PlanExecutor
+from manip_system.planning.planner import Planner
+from manip_system.sim.conversions import to_matrix
+from manip_system.sim.gripper_cloud import gripper_cloud
+from manip_system.sim.scenario import Scenario
+from manip_system.sim.station import Station, build_station
+from manip_system.sim.tasks import GRASP_OPENING, TASK_OBJECTS
+from manip_system.systems.observer import Observer
+from manip_system.systems.proposer import PoseProposer, Proposer
+from manip_system.systems.supervisor import (
+    TIMING_KEYS,
+    Outcome,
+    Phase,
+    Supervisor,
+    SupervisorConfig,
+    SupervisorState,
+)
+
+#: Lift of the pick plans [m] (as the scripted episodes).
+LIFT_HEIGHT = 0.15
+#: Minimum lift for pick success [m] and time the object must stay held [s] (issue 7).
+MIN_LIFT, MIN_HOLD = 0.08, 1.0
+#: Time after the supervisor finishes (release and retreat done) before the place is judged [s].
+SETTLE_AFTER_PLACE = 3.0
+
+
+@dataclass
+class FullStack:
+    """A built full stack, with a simulator ready for one episode.
+
+    Attributes:
+        diagram: the root diagram (subsystems "station", "observer", "proposer", "supervisor", "executor").
+        station: the station (plant, objects, cameras).
+        supervisor, proposer, observer, executor: the systems.
+        planner: the planner the supervisor uses.
+        task: task name (from the scenario).
+        simulator: a Simulator of ``diagram``; ``context`` its root context.
+        meshcat: the Meshcat instance, if any.
+    """
+
+    diagram: Diagram
+    station: Station
+    supervisor: Supervisor
+    proposer: PoseProposer
+    observer: Observer
+    executor: PlanExecutor
+    planner: Planner
+    task: str
+    simulator: Simulator
+    context: Context
+    meshcat: Any = None
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def plant_context(self) -> Context:
+        return self.station.plant.GetMyMutableContextFromRoot(self.context)
+
+    def status(self) -> SupervisorState:
+        """The supervisor's current state."""
+        return self.supervisor.status(self.supervisor.GetMyContextFromRoot(self.context))
+
+    def X_WO(self, name: str) -> np.ndarray:
+        """Ground-truth pose of object ``name`` (for judging and test stubs only, never the supervisor)."""
+        return success.base_body_pose(self.station.plant, self.plant_context, self.station.objects[name])
+
+    def X_WG(self) -> np.ndarray:
+        """Ground-truth pose of the gripper frame G."""
+        from manip_system.core.frames import X_BG
+
+        plant = self.station.plant
+        body = plant.GetBodyByName("body", self.station.robot.wsg)
+        return to_matrix(plant.EvalBodyPoseInWorld(self.plant_context, body)) @ X_BG
+
+
+def default_planner_config(task: str) -> PlannerConfig:
+    """The planner settings of the scripted episodes for ``task``."""
+    return PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task], num_seeds=8)
+
+
+def build_full_stack(
+    scenario: Scenario,
+    *,
+    pick_proposer: Proposer,
+    place_proposer: Proposer,
+    planner_config: PlannerConfig | None = None,
+    supervisor_config: SupervisorConfig | None = None,
+    meshcat: Any = None,
+    num_candidates: int = 10,
+    seed: int = 0,
+) -> FullStack:
+    """Build the whole pick-and-place diagram for ``scenario`` (its ``task`` picks the objects).
+
+    Args:
+        scenario: a task scenario (e.g. ``sample_task_scenario(task, seed, split)``) with cameras.
+        pick_proposer, place_proposer: objects with ``propose(scene, grasp, num_samples, seed)``
+            (``PoseModel``), returning ``PoseProposals``.
+        planner_config: planner settings (default :func:`default_planner_config`).
+        supervisor_config: supervisor settings (default ``SupervisorConfig``; ``num_candidates`` and
+            ``seed`` below override its fields).
+        meshcat: a Meshcat instance to draw the scene, clouds, candidates and plans in.
+        num_candidates: K candidates per proposal.
+        seed: base seed of the proposals.
+
+    Returns:
+        A :class:`FullStack` with an initialised simulator (call :func:`run_episode`).
+    """
+    task = scenario.task
+    if task not in TASK_OBJECTS:
+        raise ValueError(f"scenario {scenario.name!r} has task {task!r}; expected one of {sorted(TASK_OBJECTS)}")
+    if not scenario.cameras:
+        raise ValueError(f"scenario {scenario.name!r} has no cameras; the full stack needs them")
+    planner_config = planner_config or default_planner_config(task)
+    sup_cfg = supervisor_config or SupervisorConfig()
+    sup_cfg = SupervisorConfig(**{**sup_cfg.__dict__, "num_candidates": num_candidates, "seed": seed})
+
+    station = build_station(scenario, meshcat=meshcat)
+    builder = DiagramBuilder()
+    st = builder.AddNamedSystem("station", station.diagram)
+    q0 = np.asarray(scenario.q0, dtype=float)
+    executor = builder.AddNamedSystem("executor", PlanExecutor(
+        q0, period=scenario.time_step, initial_width=scenario.wsg_opening, initial_force=planner_config.grip_force))
+    for port in ("iiwa.position", "wsg.position", "wsg.force_limit"):
+        builder.Connect(executor.GetOutputPort(port), st.GetInputPort(port))
+    observer = builder.AddNamedSystem("observer", Observer.for_station(station))
+    for cam in station.cameras:
+        for kind in ("depth_image", "rgb_image", "label_image"):
+            builder.Connect(st.GetOutputPort(f"{cam.name}.{kind}"), observer.GetInputPort(f"{cam.name}.{kind}"))
+    proposer = builder.AddNamedSystem("proposer", PoseProposer(pick_proposer, place_proposer))
+
+    planner = Planner(CollisionModel(station.diagram, station.plant, station.scene_graph, iiwa=station.robot.iiwa,
+                                     wsg=station.robot.wsg, config=planner_config))
+    opening = GRASP_OPENING[task]
+    grasp_pick = gripper_cloud(station.plant, station.scene_graph, station.robot.wsg, opening)
+    supervisor = builder.AddNamedSystem("supervisor", Supervisor(
+        planner, grasp_pick, opening=opening, config=sup_cfg, meshcat=meshcat))
+    builder.Connect(st.GetOutputPort("iiwa.position_measured"), supervisor.GetInputPort("iiwa.position_measured"))
+    builder.Connect(st.GetOutputPort("wsg.state_measured"), supervisor.GetInputPort("wsg.state_measured"))
+    builder.Connect(executor.GetOutputPort("iiwa.position"), supervisor.GetInputPort("iiwa.position_commanded"))
+    builder.Connect(executor.GetOutputPort("progress"), supervisor.GetInputPort("progress"))
+    builder.Connect(observer.GetOutputPort("observation"), supervisor.GetInputPort("observation"))
+    builder.Connect(proposer.GetOutputPort("proposals"), supervisor.GetInputPort("proposals"))
+    builder.Connect(supervisor.GetOutputPort("observation_request"), observer.GetInputPort("observation_request"))
+    builder.Connect(supervisor.GetOutputPort("proposal_request"), proposer.GetInputPort("proposal_request"))
+    builder.Connect(supervisor.GetOutputPort("plan"), executor.GetInputPort("plan"))
+    builder.ExportOutput(supervisor.GetOutputPort("status"), "status")
+    builder.ExportOutput(supervisor.GetOutputPort("plan"), "plan")
+    diagram = builder.Build()
+    diagram.set_name(f"full_stack[{scenario.name}]")
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(0.0)
+    simulator.Initialize()
+    return FullStack(diagram, station, supervisor, proposer, observer, executor, planner, task, simulator,
+                     simulator.get_mutable_context(), meshcat)
+
+
+def run_episode(
+    full_stack: FullStack,
+    *,
+    timeout_s: float = 90.0,
+    settle_s: float = SETTLE_AFTER_PLACE,
+    poll_s: float = 0.05,
+    callback: Callable[[FullStack, SupervisorState], None] | None = None,
+) -> dict[str, Any]:
+    """Simulate until the supervisor is done (or ``timeout_s`` of simulated time), then judge.
+
+    Pick success: the object rose at least :data:`MIN_LIFT` and moved < 1 cm relative to G between the
+    end of the pick motion and the place observation (at least :data:`MIN_HOLD` later, else judged then).
+    Place success (``eval.success``): 3 s after the supervisor finishes, the mug hangs on the hanger /
+    the bottle stands upright on the tray. Judging uses ground truth; the supervisor does not.
+
+    Args:
+        full_stack: a freshly built stack (an episode runs once per build).
+        timeout_s: simulated-time limit [s].
+        settle_s: simulated time after the supervisor finishes before the place is judged [s].
+        poll_s: how often the supervisor's status is looked at [s].
+        callback: called with (full_stack, status) at every poll (tests use it to disturb the episode).
+
+    Returns:
+        A JSON-ready dict: ``success``, ``pick_success``, ``place_success``, ``outcome`` (an
+        :class:`Outcome` value), ``reason``, ``timings`` (wall seconds: ``perception``, ``proposal``,
+        ``planning``, ``execution``, ``judging``, ``total``), ``sim_seconds``, ``phases`` (simulated
+        time of every phase change), ``pick_check``/``place_check`` (measured values), ``info``.
+    """
+    if full_stack.extras.get("episode_run"):
+        raise ValueError("this full stack already ran an episode; build a new one")
+    full_stack.extras["episode_run"] = True
+    t_wall = time.perf_counter()
+    sim, stack = full_stack.simulator, full_stack
+    obj_name, target_name = TASK_OBJECTS[stack.task]
+    X_WO_start = X_GO_grasp = pick_check = None
+    t_lifted = 0.0
+    status = stack.status()
+    while not status.done and sim.get_context().get_time() < timeout_s:
+        sim.AdvanceTo(min(sim.get_context().get_time() + poll_s, timeout_s))
+        status = stack.status()
+        t = sim.get_context().get_time()
+        if X_WO_start is None and status.phase is not Phase.SETTLE:
+            X_WO_start = stack.X_WO(obj_name)
+        if X_GO_grasp is None and status.phase in (Phase.INSPECT, Phase.OBSERVE_PLACE, Phase.PROPOSE_PLACE):
+            X_GO_grasp, t_lifted = np.linalg.inv(stack.X_WG()) @ stack.X_WO(obj_name), t
+        if pick_check is None and X_GO_grasp is not None and (
+                status.phase in (Phase.PROPOSE_PLACE, Phase.EXECUTE_PLACE, Phase.DONE)):
+            pick_check = _pick_check(stack, obj_name, X_WO_start, X_GO_grasp, t - t_lifted)
+        if callback is not None:
+            callback(stack, status)
+    outcome, reason = status.outcome, status.reason
+    if not status.done:
+        outcome, reason = Outcome.TIMEOUT, f"episode not finished after {timeout_s:.0f} s (in {status.phase.value})"
+    t_judge = time.perf_counter()
+    if pick_check is None and X_GO_grasp is not None:
+        pick_check = _pick_check(stack, obj_name, X_WO_start, X_GO_grasp, sim.get_context().get_time() - t_lifted)
+    place_check = None
+    if outcome is Outcome.SUCCESS:
+        sim.AdvanceTo(sim.get_context().get_time() + settle_s)
+        place_check = _place_check(stack, obj_name, target_name)
+    pick_ok = bool(pick_check is not None and pick_check.ok)
+    place_ok = bool(pick_ok and place_check is not None and place_check.ok)
+    timings = {k: round(status.timings[k], 4) for k in TIMING_KEYS}
+    timings["judging"] = round(time.perf_counter() - t_judge, 4)
+    timings["total"] = round(time.perf_counter() - t_wall, 4)
+    if outcome is Outcome.SUCCESS and not place_ok:
+        reason = f"executed, but {'pick' if not pick_ok else 'place'} failed: " + (
+            (pick_check.reason if pick_check else "no pick check") if not pick_ok else place_check.reason)
+    return {
+        "task": stack.task,
+        "scenario": stack.station.scenario.name,
+        "success": pick_ok and place_ok,
+        "pick_success": pick_ok,
+        "place_success": place_ok,
+        "outcome": outcome.value,
+        "reason": reason,
+        "timings": timings,
+        "sim_seconds": round(sim.get_context().get_time(), 3),
+        "phases": [list(p) for p in status.log],
+        "pick_check": None if pick_check is None else {"reason": pick_check.reason, **pick_check.values},
+        "place_check": None if place_check is None else {"reason": place_check.reason, **place_check.values},
+        "info": _jsonable({**status.info, "grasp_attempts": status.attempt,
+                           "proposer_calls": stack.proposer.num_calls}),
+    }
+
+
+def _pick_check(stack: FullStack, obj: str, X_WO_start, X_GO_grasp, held_s: float) -> success.Check:
+    X_GO_now = np.linalg.inv(stack.X_WG()) @ stack.X_WO(obj)
+    check = success.lifted_and_held(X_WO_start, stack.X_WO(obj), X_GO_grasp, X_GO_now, min_lift=MIN_LIFT)
+    return success.Check(check.ok, check.reason, {**check.values, "held_s": round(held_s, 3)})
+
+
+def _place_check(stack: FullStack, obj: str, target: str) -> success.Check:
+    station = stack.station
+    if stack.task == "mug_on_hanger":
+        query = station.diagram.GetOutputPort("query_object").Eval(
+            station.diagram.GetMyContextFromRoot(stack.context))
+        return success.mug_hangs(station.plant, stack.plant_context, query, station.objects[obj], target)
+    tray = station.object_models[target]
+    return success.bottle_upright_on_tray(stack.X_WO(obj), stack.X_WO(target) @ tray.X_OS,
+                                          tuple(tray.inner_half_extents))
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x

@@ -1,0 +1,500 @@
+"""The Supervisor system: the pick-and-place episode as a state machine, from measurements only.
+
+Phases (:class:`Phase`)::
+
+    SETTLE -> OBSERVE_PICK -> PROPOSE_PICK (propose, filter, plan) -> EXECUTE_PICK (approach, close, lift)
+      -> INSPECT (show the held object to the cameras) -> OBSERVE_PLACE (O_e in G, scene without it)
+      -> PROPOSE_PLACE (propose, choose approach, plan) -> EXECUTE_PLACE (place, open, retreat) -> DONE
+
+Every path ends in DONE with a typed :class:`Outcome` and a reason. Planning failures move on to the
+next candidate (``Planner.filter_candidates``); a grasp that closed on nothing is retried with a new
+observation and new proposals (``max_grasp_attempts``); losing the object later ends with GRASP_LOST.
+Grasps are judged from the measured WSG finger separation only. Proposals, planning and observations
+run inside the periodic unrestricted update (``period``, default 20 Hz); the requests go out on the
+``observation_request`` / ``proposal_request`` outputs and the answers are read one period later.
+The plan for the :class:`~manip_system.planning.executor.PlanExecutor` goes out on ``plan``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, LeafSystem, State
+
+from manip_system.core.types import PointCloud, PoseProposals
+from manip_system.planning.paths import check_path
+from manip_system.planning.planner import Planner
+from manip_system.planning.plans import GripperAction, KeyPose, Plan, PlanSegment, Rejection
+from manip_system.planning.timing import time_parameterize
+from manip_system.sim.perception import GraspCrop
+from manip_system.systems.approach import rank_approaches
+from manip_system.systems.observer import Observation, ObservationRequest
+from manip_system.systems.proposer import ProposalRequest, ProposalResult
+
+#: Keys of :attr:`SupervisorState.timings` (wall seconds).
+TIMING_KEYS = ("perception", "proposal", "planning", "execution")
+
+
+class Outcome(str, Enum):
+    """How an episode ended (``RUNNING`` until it does)."""
+
+    RUNNING = "running"
+    SUCCESS = "success"  #: placed, released and retreated with no failure detected
+    EMPTY_CLOUD = "empty_cloud"  #: too few points in a scene or grasp observation
+    NO_FEASIBLE_PICK = "no_feasible_pick"  #: no proposal, or no pick candidate had a plan
+    GRASP_FAILED = "grasp_failed"  #: every grasp attempt closed on nothing (or did not close)
+    GRASP_LOST = "grasp_lost"  #: the object was lost after a detected grasp
+    NO_FEASIBLE_PLACE = "no_feasible_place"  #: no proposal, or no place candidate had a plan
+    TIMEOUT = "timeout"  #: the episode or a motion took too long (simulated time)
+    ERROR = "error"  #: an unexpected exception (its message is the reason)
+
+
+class Phase(str, Enum):
+    SETTLE = "settle"
+    OBSERVE_PICK = "observe_pick"
+    PROPOSE_PICK = "propose_pick"
+    EXECUTE_PICK = "execute_pick"
+    INSPECT = "inspect"
+    OBSERVE_PLACE = "observe_place"
+    PROPOSE_PLACE = "propose_place"
+    EXECUTE_PLACE = "execute_place"
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Settings of the supervisor.
+
+    Attributes:
+        period: update period [s] (proposals and planning run in this update).
+        settle_time: wait before the first observation [s].
+        num_candidates: K, candidates asked of the proposer per stage.
+        max_grasp_attempts: grasps tried (each with a new observation and proposals) before GRASP_FAILED.
+        min_scene_points: fewer scene points than this is EMPTY_CLOUD.
+        min_grasp_points: fewer grasp-cloud points than this is EMPTY_CLOUD.
+        closed_width: a measured finger separation below this [m] means the fingers closed on nothing.
+        open_margin: a separation above the approach opening minus this [m] means they did not close.
+        inspect: move the held object to the inspection pose before observing it.
+        inspect_settle: wait at the inspection pose before observing [s].
+        num_approaches: place approach directions tried per candidate (from :mod:`.approach`).
+        motion_slack: a motion not finished this long [s] after its planned duration is a TIMEOUT.
+        timeout: simulated-time limit of the whole episode [s].
+        seed: base seed of the proposals (attempt and stage are added).
+    """
+
+    period: float = 0.05
+    settle_time: float = 0.3
+    num_candidates: int = 10
+    max_grasp_attempts: int = 2
+    min_scene_points: int = 50
+    min_grasp_points: int = 20
+    closed_width: float = 0.003
+    open_margin: float = 0.004
+    inspect: bool = True
+    inspect_settle: float = 0.3
+    num_approaches: int = 2
+    motion_slack: float = 5.0
+    timeout: float = 90.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("period", "closed_width", "open_margin", "motion_slack", "timeout"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SupervisorConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("settle_time", "inspect_settle", "min_scene_points", "min_grasp_points", "seed"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("num_candidates", "max_grasp_attempts", "num_approaches"):
+            if not getattr(self, name) >= 1:
+                raise ValueError(f"SupervisorConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class SupervisorState:
+    """Everything the supervisor knows; immutable (each update makes a new one).
+
+    Attributes:
+        phase, outcome, reason: where it is and, once DONE, how it ended.
+        t_phase: simulated time the phase began [s].
+        attempt: grasp attempts begun.
+        observation_request, proposal_request: the pending requests.
+        plan: the plan sent to the executor; ``plan_sent``: when [s].
+        pick_plan: the executed pick plan (its held-object points are used for the place).
+        scene, grasp: the latest scene cloud (W) and grasp cloud (G).
+        proposals: the latest proposals.
+        timings: wall seconds per :data:`TIMING_KEYS`.
+        log: (simulated time, phase) of every transition.
+        info: chosen candidate indices, rejections, approach, widths.
+        wall_last: ``time.perf_counter()`` at the end of the last update.
+    """
+
+    phase: Phase = Phase.SETTLE
+    outcome: Outcome = Outcome.RUNNING
+    reason: str = ""
+    t_phase: float = 0.0
+    attempt: int = 0
+    observation_request: ObservationRequest | None = None
+    proposal_request: ProposalRequest | None = None
+    plan: Plan | None = None
+    plan_sent: float = 0.0
+    pick_plan: Plan | None = None
+    scene: PointCloud | None = None
+    grasp: PointCloud | None = None
+    proposals: PoseProposals | None = None
+    timings: dict = field(default_factory=lambda: {k: 0.0 for k in TIMING_KEYS})
+    log: tuple = ((0.0, "settle"),)
+    info: dict = field(default_factory=dict)
+    wall_last: float | None = None
+
+    def __deepcopy__(self, memo):  # immutable by convention: Drake copies abstract state every update
+        return self
+
+    @property
+    def done(self) -> bool:
+        return self.phase is Phase.DONE
+
+
+def _describe(rejections: tuple[Rejection, ...], n: int = 3) -> str:
+    return "; ".join(r.describe() for r in rejections[:n]) + (f"; ... ({len(rejections)} in all)"
+                                                             if len(rejections) > n else "")
+
+
+class Supervisor(LeafSystem):
+    """Runs one pick-and-place episode (see the module docstring).
+
+    Input ports:
+        ``iiwa.position_measured`` [7], ``iiwa.position_commanded`` [7] (the executor's command; plans
+        start there), ``wsg.state_measured`` [2], ``progress`` [2] (the executor's),
+        ``observation`` (abstract :class:`~.observer.Observation`), ``proposals`` (abstract
+        :class:`~.proposer.ProposalResult`).
+    Output ports (all from state only):
+        ``plan`` (abstract Plan or None), ``observation_request``, ``proposal_request``,
+        ``status`` (abstract :class:`SupervisorState`).
+
+    Args:
+        planner: the planner (its collision model is of the station's plant).
+        pick_grasp_cloud: O_e of the pick stage: the gripper's own points in G.
+        opening: finger separation [m] of the pick approach.
+        config: supervisor settings.
+        meshcat: when given, clouds, candidates, the chosen poses and planned paths are drawn.
+    """
+
+    def __init__(
+        self,
+        planner: Planner,
+        pick_grasp_cloud: PointCloud,
+        *,
+        opening: float,
+        config: SupervisorConfig | None = None,
+        meshcat: Any = None,
+    ) -> None:
+        super().__init__()
+        if pick_grasp_cloud.frame != "G" or len(pick_grasp_cloud) == 0:
+            raise ValueError("pick_grasp_cloud must be a non-empty cloud in frame 'G'")
+        if not 0.0 < opening <= 0.11:
+            raise ValueError(f"opening must be in (0, 0.11] m, got {opening}")
+        self.planner = planner
+        self.pick_grasp_cloud = pick_grasp_cloud
+        self.opening = float(opening)
+        self.config = config or SupervisorConfig()
+        self.meshcat = meshcat
+        self._q_meas = self.DeclareVectorInputPort("iiwa.position_measured", 7)
+        self._q_cmd = self.DeclareVectorInputPort("iiwa.position_commanded", 7)
+        self._wsg = self.DeclareVectorInputPort("wsg.state_measured", 2)
+        self._progress = self.DeclareVectorInputPort("progress", 2)
+        self._obs = self.DeclareAbstractInputPort("observation", AbstractValue.Make(Observation()))
+        self._props = self.DeclareAbstractInputPort("proposals", AbstractValue.Make(ProposalResult()))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(SupervisorState()))
+        ticket = {self.all_state_ticket()}
+        for name, attr, default in (("plan", "plan", None), ("observation_request", "observation_request", None),
+                                    ("proposal_request", "proposal_request", None)):
+            self.DeclareAbstractOutputPort(name, lambda d=default: AbstractValue.Make(d),
+                                           self._make_calc(attr), ticket)
+        self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(SupervisorState()),
+                                       lambda c, o: o.set_value(self.status(c)), ticket)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.config.period, 0.0, self._update)
+
+    def _make_calc(self, attr: str):
+        def calc(context: Context, output) -> None:
+            output.set_value(getattr(self.status(context), attr))
+        return calc
+
+    def status(self, context: Context) -> SupervisorState:
+        """The current :class:`SupervisorState` (of this system's ``context``)."""
+        return context.get_abstract_state(self._state).get_value()
+
+    # -- the update ------------------------------------------------------------------------------
+    def _update(self, context: Context, state: State) -> None:
+        s = self.status(context)
+        if s.done:
+            return
+        now = time.perf_counter()
+        timings = dict(s.timings)
+        if s.wall_last is not None:  # the simulation between updates
+            timings["execution"] += now - s.wall_last
+        s = replace(s, timings=timings)
+        t = context.get_time()
+        try:
+            if t > self.config.timeout:
+                new = self._finish(s, t, Outcome.TIMEOUT, f"episode exceeded {self.config.timeout:.0f} s "
+                                   f"(simulated) in phase {s.phase.value}")
+            else:
+                new = self._step(context, s, t)
+        except Exception as e:  # every path ends with an outcome, never a crash of the simulation
+            new = self._finish(s, t, Outcome.ERROR, f"{type(e).__name__} in {s.phase.value}: {e}")
+        state.get_mutable_abstract_state(self._state).set_value(replace(new, wall_last=time.perf_counter()))
+
+    def _goto(self, s: SupervisorState, phase: Phase, t: float, **kw) -> SupervisorState:
+        return replace(s, phase=phase, t_phase=t, log=s.log + ((round(t, 3), phase.value),), **kw)
+
+    def _finish(self, s: SupervisorState, t: float, outcome: Outcome, reason: str) -> SupervisorState:
+        return self._goto(s, Phase.DONE, t, outcome=outcome, reason=reason, observation_request=None,
+                          proposal_request=None)
+
+    def _add_time(self, s: SupervisorState, key: str, seconds: float) -> SupervisorState:
+        return replace(s, timings={**s.timings, key: s.timings[key] + seconds})
+
+    def _info(self, s: SupervisorState, **kw) -> SupervisorState:
+        return replace(s, info={**s.info, **kw})
+
+    def _width(self, context: Context) -> float:
+        return float(self._wsg.Eval(context)[0])
+
+    def _holding(self, width: float) -> bool:
+        return self.config.closed_width < width < self.opening - self.config.open_margin
+
+    def _motion(self, context: Context, s: SupervisorState, t: float) -> str:
+        """"done", "running" or "stuck" for the plan sent to the executor."""
+        progress = np.asarray(self._progress.Eval(context))
+        if t - s.plan_sent >= 2 * self.config.period and progress[1] > 0.5:
+            return "done"
+        if s.plan is not None and t - s.plan_sent > s.plan.duration + self.config.motion_slack:
+            return "stuck"
+        return "running"
+
+    def _step(self, context: Context, s: SupervisorState, t: float) -> SupervisorState:
+        cfg = self.config
+        P = Phase
+        if s.phase is P.SETTLE:
+            if t < cfg.settle_time:
+                return s
+            return self._goto(s, P.OBSERVE_PICK, t, observation_request=ObservationRequest(), attempt=1)
+
+        if s.phase is P.OBSERVE_PICK:
+            obs = self._observation(context, s)
+            if obs is None:
+                return s
+            s = self._add_time(s, "perception", obs.seconds)
+            self._draw_cloud("scene_cloud", obs.scene)
+            if len(obs.scene) < cfg.min_scene_points:
+                return self._finish(s, t, Outcome.EMPTY_CLOUD, f"scene cloud has {len(obs.scene)} points "
+                                    f"(< {cfg.min_scene_points}) before the pick")
+            req = ProposalRequest("pick", obs.scene, self.pick_grasp_cloud, cfg.seed + 1000 * s.attempt,
+                                  cfg.num_candidates)
+            return self._goto(s, P.PROPOSE_PICK, t, scene=obs.scene, proposal_request=req)
+
+        if s.phase is P.PROPOSE_PICK:
+            res = self._proposals(context, s)
+            if res is None:
+                return s
+            s = self._add_time(s, "proposal", res.seconds)
+            if res.proposals is None or len(res.proposals) == 0:
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PICK,
+                                    f"the pick proposer returned no candidates{': ' + res.error if res.error else ''}")
+            self._draw_poses("pick_candidates", res.proposals.X_WG)
+            t0 = time.perf_counter()
+            q = np.asarray(self._q_cmd.Eval(context), dtype=float)
+            out = self.planner.filter_candidates(res.proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
+                                                 opening=self.opening)
+            s = self._add_time(s, "planning", time.perf_counter() - t0)
+            rej = [r.describe() for r in out.rejections]
+            s = self._info(s, pick_rejections=s.info.get("pick_rejections", []) + [rej])
+            if not out.success:
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PICK, f"no pick candidate of {len(res.proposals)} "
+                                    f"had a plan: {_describe(out.rejections)}")
+            self._draw_plan("pick_plan", out.plan, out.plan.key_pose("grasp").X_WG)
+            s = self._info(s, pick_index=out.index, pick_X_WG=out.plan.key_pose("grasp").X_WG.tolist())
+            return self._goto(s, P.EXECUTE_PICK, t, proposals=res.proposals, plan=out.plan, plan_sent=t,
+                              pick_plan=out.plan, proposal_request=None)
+
+        if s.phase is P.EXECUTE_PICK:
+            motion = self._motion(context, s, t)
+            if motion == "running":
+                return s
+            if motion == "stuck":
+                return self._finish(s, t, Outcome.TIMEOUT, "the pick motion did not finish")
+            width = self._width(context)
+            s = self._info(s, grasp_widths=s.info.get("grasp_widths", []) + [round(width, 5)])
+            if not self._holding(width):
+                what = "closed on nothing" if width <= cfg.closed_width else "did not close"
+                if s.attempt >= cfg.max_grasp_attempts:
+                    return self._finish(s, t, Outcome.GRASP_FAILED, f"grasp {s.attempt} of {cfg.max_grasp_attempts}"
+                                        f" {what} (finger separation {width * 1000:.1f} mm)")
+                return self._goto(s, P.OBSERVE_PICK, t, attempt=s.attempt + 1,
+                                  observation_request=ObservationRequest())
+            if not cfg.inspect:
+                return self._goto(s, P.INSPECT, t, plan_sent=-np.inf)
+            t0 = time.perf_counter()
+            plan = self._inspection_plan(context)
+            s = self._add_time(s, "planning", time.perf_counter() - t0)
+            s = self._info(s, inspected=plan is not None)
+            if plan is None:  # observe where it is
+                return self._goto(s, P.INSPECT, t, plan_sent=-np.inf)
+            return self._goto(s, P.INSPECT, t, plan=plan, plan_sent=t)
+
+        if s.phase in (P.INSPECT, P.OBSERVE_PLACE, P.EXECUTE_PLACE):
+            width = self._width(context)
+            releasing = s.phase is P.EXECUTE_PLACE and float(self._progress.Eval(context)[0]) >= \
+                s.plan.gripper[-1].time - 1e-6
+            if not releasing and not self._holding(width):
+                return self._finish(s, t, Outcome.GRASP_LOST, f"object lost in {s.phase.value}: finger "
+                                    f"separation {width * 1000:.1f} mm")
+
+        if s.phase is P.INSPECT:
+            if np.isfinite(s.plan_sent):
+                motion = self._motion(context, s, t)
+                if motion == "stuck":
+                    return self._finish(s, t, Outcome.TIMEOUT, "the inspection motion did not finish")
+                if motion == "running":
+                    return replace(s, t_phase=t)
+            if t - s.t_phase < cfg.inspect_settle:
+                return s
+            q = np.asarray(self._q_meas.Eval(context), dtype=float)
+            crop = GraspCrop(self.planner.model.X_WG(q))
+            return self._goto(s, P.OBSERVE_PLACE, t, observation_request=ObservationRequest(crop))
+
+        if s.phase is P.OBSERVE_PLACE:
+            obs = self._observation(context, s)
+            if obs is None:
+                return s
+            s = self._add_time(s, "perception", obs.seconds)
+            self._draw_cloud("scene_cloud", obs.scene)
+            if len(obs.scene) < cfg.min_scene_points or len(obs.grasp) < cfg.min_grasp_points:
+                return self._finish(s, t, Outcome.EMPTY_CLOUD, f"place observation has {len(obs.scene)} scene "
+                                    f"and {len(obs.grasp)} grasp points")
+            req = ProposalRequest("place", obs.scene, obs.grasp, cfg.seed + 1000 * s.attempt + 1,
+                                  cfg.num_candidates)
+            return self._goto(s, P.PROPOSE_PLACE, t, scene=obs.scene, grasp=obs.grasp, proposal_request=req)
+
+        if s.phase is P.PROPOSE_PLACE:
+            res = self._proposals(context, s)
+            if res is None:
+                return s
+            s = self._add_time(s, "proposal", res.seconds)
+            if res.proposals is None or len(res.proposals) == 0:
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
+                                    f"the place proposer returned no candidates{': ' + res.error if res.error else ''}")
+            self._draw_poses("place_candidates", res.proposals.X_WG)
+            t0 = time.perf_counter()
+            plan, index, approach, rejections = self._plan_place(context, s, res.proposals)
+            s = self._add_time(s, "planning", time.perf_counter() - t0)
+            s = self._info(s, place_rejections=[r.describe() for r in rejections])
+            if plan is None:
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE, f"no place candidate of {len(res.proposals)}"
+                                    f" had a plan: {_describe(tuple(rejections))}")
+            self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
+            s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
+                           place_X_WG=plan.key_pose("place").X_WG.tolist())
+            return self._goto(s, P.EXECUTE_PLACE, t, proposals=res.proposals, plan=plan, plan_sent=t,
+                              proposal_request=None)
+
+        if s.phase is P.EXECUTE_PLACE:
+            motion = self._motion(context, s, t)
+            if motion == "stuck":
+                return self._finish(s, t, Outcome.TIMEOUT, "the place motion did not finish")
+            if motion == "running":
+                return s
+            return self._finish(s, t, Outcome.SUCCESS, "placed, released and retreated")
+        raise ValueError(f"unknown phase {s.phase}")
+
+    # -- helpers ------------------------------------------------------------------------------------
+    def _observation(self, context: Context, s: SupervisorState) -> Observation | None:
+        obs = self._obs.Eval(context)
+        if s.observation_request is None or obs.request_uid != s.observation_request.uid:
+            return None
+        return obs
+
+    def _proposals(self, context: Context, s: SupervisorState) -> ProposalResult | None:
+        res = self._props.Eval(context)
+        if s.proposal_request is None or res.request_uid != s.proposal_request.uid:
+            return None
+        return res
+
+    def _inspection_plan(self, context: Context) -> Plan | None:
+        """A joint motion to the inspection pose, gripper kept closed; None when unreachable."""
+        from manip_system.demos.demonstrator import inspection_pose
+
+        planner, cfg = self.planner, self.planner.config
+        q = np.asarray(self._q_cmd.Eval(context), dtype=float)
+        X_target = inspection_pose(planner.model.X_WG(q))
+        res = planner.ik.solve(X_target, q, check_held=False)
+        if not res.success:
+            return None
+        wp = np.stack([q, res.q])
+        chk = check_path(planner.model, wp, cloud=None, resolution=cfg.check_resolution, check_held=False)
+        if not chk.free:
+            return None
+        path = time_parameterize(wp, planner.limits, cfg.speed_fraction)
+        hold = GripperAction(0.0, cfg.grasp_width_closed, cfg.grip_force)
+        return Plan("inspect", (KeyPose("inspect", X_target, res.q),), (PlanSegment("inspect", 0.0, path, chk),),
+                    (hold,), path.duration)
+
+    def _plan_place(self, context: Context, s: SupervisorState, proposals: PoseProposals):
+        """First (candidate, approach) with a place plan: (plan, index, approach_W, rejections)."""
+        planner = self.planner
+        q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
+        q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
+        held = s.pick_plan.held_object_xyz_G if s.pick_plan is not None else np.zeros((0, 3))
+        if len(held):
+            planner.model.attach_object(held)
+        try:
+            cloud = planner.obstacle_cloud(s.scene.xyz, q_meas)
+        finally:
+            planner.model.detach_object()
+        hint = proposals.info.get("approach_W")
+        if hint is not None:
+            hint = np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3), (len(proposals), 3))
+        rejections = []
+        for i, X in enumerate(proposals.X_WG):
+            if hint is not None:
+                approaches = [hint[i]]
+            else:
+                ranked = rank_approaches(X, s.grasp.xyz, s.scene.xyz, offset=planner.config.preplace_offset)
+                approaches = [d for d, _ in ranked[: self.config.num_approaches]]
+            for u in approaches:
+                out = planner.plan_place(X, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
+                if isinstance(out, Plan):
+                    return out, i, np.asarray(u), rejections
+                rejections.append(dataclasses.replace(out, index=i))
+        return None, -1, np.zeros(3), rejections
+
+    # -- drawing ------------------------------------------------------------------------------------
+    def _draw_cloud(self, name: str, cloud: PointCloud) -> None:
+        if self.meshcat is not None and len(cloud):
+            from manip_system.viz.meshcat_draw import draw_cloud
+
+            draw_cloud(self.meshcat, f"supervisor/{name}", cloud)
+
+    def _draw_poses(self, name: str, X_WG: np.ndarray) -> None:
+        if self.meshcat is not None:
+            from manip_system.viz.meshcat_draw import draw_ranked_poses
+
+            draw_ranked_poses(self.meshcat, f"supervisor/{name}", X_WG)
+
+    def _draw_plan(self, name: str, plan: Plan, X_chosen: np.ndarray) -> None:
+        if self.meshcat is None:
+            return
+        from pydrake.geometry import Rgba
+
+        from manip_system.viz.meshcat_draw import draw_triad
+
+        draw_triad(self.meshcat, f"supervisor/{name}/chosen", X_chosen, length=0.08, radius=0.003)
+        _, q, _, _ = plan.sample_grid(0.05)
+        p = self.planner.model.p_WG_batch(q)
+        self.meshcat.SetLine(f"supervisor/{name}/path", p.T, 2.0, Rgba(1.0, 0.6, 0.0, 1.0))

@@ -1,0 +1,68 @@
+"""Test proposers: fixed poses, and ground-truth poses computed as the scripted episodes do.
+
+Ground truth is allowed here (a stub stands in for the learned model); the supervisor never sees it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from manip_system.core.types import PointCloud, PoseProposals
+from manip_system.demos.scripted import grasp_candidates, place_reachable_first, place_target
+from manip_system.sim.tasks import TASK_OBJECTS
+from manip_system.systems.proposer import ranked
+
+
+class FixedProposer:
+    """Returns the same poses for every request and records what it was asked."""
+
+    def __init__(self, X_WG: np.ndarray, stage: str = "pick", info: dict | None = None) -> None:
+        self.X_WG = np.asarray(X_WG, dtype=float)
+        self.stage = stage
+        self.info = info or {}
+        self.calls: list[tuple[int, int, int]] = []
+
+    def propose(self, scene: PointCloud, grasp: PointCloud, num_samples: int = 10, seed: int = 0) -> PoseProposals:
+        self.calls.append((len(scene), len(grasp), seed))
+        p = ranked(self.X_WG[:num_samples], self.stage)
+        return PoseProposals(p.X_WG, p.scores, self.stage, dict(self.info))
+
+
+class _Adapter:
+    """What the scripted helpers read of a StationRunner (X_WO), from a full stack."""
+
+    def __init__(self, stack) -> None:
+        self.stack = stack
+
+    def X_WO(self, name: str) -> np.ndarray:
+        return self.stack.X_WO(name)
+
+
+class GroundTruthPick:
+    """The scripted episode's grasps (rim / cap), ranked by place reachability. Set ``.stack`` first."""
+
+    stack = None
+
+    def propose(self, scene: PointCloud, grasp: PointCloud, num_samples: int = 10, seed: int = 0) -> PoseProposals:
+        st = self.stack
+        obj_name, _ = TASK_OBJECTS[st.task]
+        X = grasp_candidates(st.station, _Adapter(st), st.task)
+        q = st.station.plant.GetPositions(st.plant_context, st.station.robot.iiwa)
+        X = place_reachable_first(st.planner, X[:12], place_target(st.station, _Adapter(st), st.task)[0],
+                                  st.X_WO(obj_name), q)
+        return ranked(X[:num_samples], "pick")
+
+
+class GroundTruthPlace:
+    """The scripted place pose for the grasp as it is now, with the scripted approach as a hint."""
+
+    stack = None
+
+    def propose(self, scene: PointCloud, grasp: PointCloud, num_samples: int = 10, seed: int = 0) -> PoseProposals:
+        st = self.stack
+        obj_name, _ = TASK_OBJECTS[st.task]
+        X_WO_target, approach = place_target(st.station, _Adapter(st), st.task)
+        X_GO = np.linalg.inv(st.X_WG()) @ st.X_WO(obj_name)
+        X_WG = (X_WO_target @ np.linalg.inv(X_GO))[None]
+        u = np.array([0.0, 0.0, -1.0]) if approach is None else np.asarray(approach, dtype=float)
+        return PoseProposals(X_WG, np.zeros(1), "place", {"approach_W": u[None]})
