@@ -121,11 +121,11 @@ def demonstrated_place(station: Station, runner: StationRunner, task: str, rng: 
     return X_WS @ X_SO
 
 
-def collect_one(task: str, seed: int, *, meshcat: Any = None) -> Attempt:
-    """Attempt one demonstration of ``task`` on the scene of ``seed`` (default split)."""
+def collect_one(task: str, seed: int, *, split: str = "default", meshcat: Any = None) -> Attempt:
+    """Attempt one demonstration of ``task`` on the scene of ``seed`` drawn from ``split``."""
     t0 = time.perf_counter()
     rng = np.random.default_rng([seed, 7])
-    station = build_station(sample_task_scenario(task, seed, "default"), meshcat=meshcat)
+    station = build_station(sample_task_scenario(task, seed, split), meshcat=meshcat)
     runner = StationRunner(station)
     planner = make_planner(station, runner, task)
     obj_name, target_name = TASK_OBJECTS[task]
@@ -160,6 +160,7 @@ def collect_one(task: str, seed: int, *, meshcat: Any = None) -> Attempt:
     scene_place = station.perception.scene_cloud(perception_context, exclude=crop)
 
     X_WG_place = X_WO_place @ np.linalg.inv(X_GO)
+    runner_target_pose = runner.X_WO(target_name)
     _, approach_W = place_target(station, runner, task)
     place = planner.plan_place(X_WG_place, runner.q(), held_object_xyz_G=pick.held_object_xyz_G,
                                cloud_xyz_W=scene_place.xyz, approach_W=approach_W)
@@ -183,7 +184,14 @@ def collect_one(task: str, seed: int, *, meshcat: Any = None) -> Attempt:
         "scenario": station.scenario.name,
         "instances": {n: m.params() for n, m in station.object_models.items()},
         "opening": GRASP_OPENING[task],
+        "split": split,
         "place_flipped": bool(place.info.get("flipped", False)),
+        # Ground truth for offline evaluation (never an input of the learner).
+        "truth": {
+            "X_WO_pick": X_WO_start.tolist(),
+            "X_GO_place": X_GO.tolist(),
+            "X_W_target": runner_target_pose.tolist(),
+        },
         "versions": {"manip_system": __version__, "drake": _drake_version()},
     }
     demo = Demo(
@@ -207,12 +215,15 @@ def collect(
     out_dir: str | Path,
     *,
     seed: int = 0,
+    split: str = "default",
     max_attempts: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Collect ``num_demos`` successful demonstrations into ``out_dir`` (one ``demo_XXXX.npz`` each).
 
-    Scene seeds run ``seed, seed + 1, ...``; failed attempts are skipped and reported.
+    Scene seeds run ``seed, seed + 1, ...`` in ``split``; failed attempts are skipped and reported.
+    Demonstrations of the default split train models; those of other splits (and other seeds)
+    serve as held-out scenes, whose ``meta["truth"]`` the offline evaluation reads.
 
     Returns:
         A JSON-ready report: the files written, every attempt's seed and reason, and timings.
@@ -228,7 +239,7 @@ def collect(
     bar = tqdm(total=num_demos, desc=f"collect {task}", unit="demo", disable=not progress)
     s = seed
     while len(written) < num_demos and len(attempts) < max_attempts:
-        a = collect_one(task, s)
+        a = collect_one(task, s, split=split)
         attempts.append({"seed": a.seed, "reason": a.reason, "seconds": round(a.seconds, 2)})
         if a.demo is not None:
             path = out_dir / f"demo_{len(written):04d}.npz"
