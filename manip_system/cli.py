@@ -19,6 +19,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "diffusion": ("manip_system.learning.bench_diffusion:run", "IGSO(3) sampling and batch building"),
     "model": ("manip_system.learning.bench_model:run", "score-model encode/score/train-step timing"),
     "planner": ("manip_system.planning.benchmark:run", "candidate filtering and full plan timing"),
+    "propose": ("manip_system.eval.propose_bench:run", "offline top-1 accuracy of the shipped models"),
 }
 
 
@@ -40,7 +41,14 @@ def _print_result(result: dict, as_json: bool) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    result = _load(BENCHMARKS[args.name][0])()
+    kwargs = {}
+    if args.name == "propose":
+        kwargs = {"task": args.task or "mug_on_hanger", "scenes": args.scenes, "progress": not args.json}
+        if args.split:
+            kwargs["splits"] = (args.split,)
+    elif args.task or args.split or args.scenes != 50:
+        raise CliError("--task, --split and --scenes apply to `bench propose` only")
+    result = _load(BENCHMARKS[args.name][0])(**kwargs)
     _print_result(result, args.json)
     return 0
 
@@ -153,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "name", choices=sorted(BENCHMARKS), help="; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items())
     )
+    bench.add_argument("--task", choices=TASKS, help="propose: the task (default mug_on_hanger)")
+    bench.add_argument("--split", choices=SPLITS, help="propose: one split (default: all)")
+    bench.add_argument("--scenes", type=int, default=50, help="propose: held-out scenes per split")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -1,0 +1,130 @@
+"""``manip-system bench propose``: offline accuracy of the shipped pose models, no physics.
+
+On held-out scenes (demonstrator episodes on seeds and splits never trained on, whose ground truth
+is stored with them), every proposal is compared with the nearest valid target of that scene
+(:mod:`manip_system.eval.targets`): top-1 is the fraction of scenes whose best proposal is within
+1 cm and 5 degrees of a valid target; top-10 coverage is the mean fraction of the scene's modes
+(mug rim sectors, bottle cap yaw sectors, tray quadrants; the mug place has one mode) reached by a
+valid proposal among the top 10.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from manip_system.eval import targets
+from manip_system.learning.dataset import Demo, load_demos
+from manip_system.learning.pose_model import PoseModel
+from manip_system.sim.objects import FAMILIES
+from manip_system.sim.tasks import SPLITS, TASK_OBJECTS
+
+REPO = Path(__file__).resolve().parents[2]
+CHECKPOINTS = REPO / "models" / "checkpoints"
+#: Held-out scene seeds start here (training demonstrations use seeds from 0).
+HELDOUT_SEED = 10_000
+
+
+def checkpoint_path(task: str, stage: str) -> Path:
+    """Where the shipped checkpoint of ``task``/``stage`` lives."""
+    return CHECKPOINTS / f"{task}_{stage}.pt"
+
+
+def _instance(demo: Demo, name: str):
+    params = dict(demo.meta["instances"][name])
+    family = params.pop("family")
+    cls = FAMILIES[family]
+    return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items()})
+
+
+def stage_errors(task: str, stage: str, demo: Demo, X_WG: np.ndarray) -> list[targets.TargetError]:
+    """The target error of every candidate ``X_WG [K, 4, 4]`` of one held-out scene."""
+    truth = demo.meta["truth"]
+    obj_name, target_name = TASK_OBJECTS[task]
+    obj, target = _instance(demo, obj_name), _instance(demo, target_name)
+    X_WO = np.asarray(truth["X_WO_pick"])
+    X_GO = np.asarray(truth["X_GO_place"])
+    X_WT = np.asarray(truth["X_W_target"])
+    out = []
+    for X in X_WG:
+        if stage == "pick":
+            e = (targets.mug_pick_error(obj, X_WO, X) if task == "mug_on_hanger"
+                 else targets.bottle_pick_error(obj, X_WO, X))
+        else:
+            e = (targets.mug_place_error(obj, target, X_WT, X_GO, X) if task == "mug_on_hanger"
+                 else targets.bottle_place_error(obj, target, X_WT, X_GO, X))
+        out.append(e)
+    return out
+
+
+def num_modes(task: str, stage: str) -> int:
+    return {("mug_on_hanger", "pick"): 8, ("bottle_on_tray", "pick"): 4,
+            ("mug_on_hanger", "place"): 1, ("bottle_on_tray", "place"): 4}[(task, stage)]
+
+
+def heldout_scenes(task: str, split: str, n: int, cache: Path, *, progress: bool = True) -> list[Demo]:
+    """``n`` held-out scenes of ``split`` (collected once with the demonstrator, then cached)."""
+    folder = cache / task / split
+    have = load_demos(folder) if folder.is_dir() else []
+    if len(have) < n:
+        from manip_system.demos.demonstrator import collect
+
+        seed = HELDOUT_SEED + 1000 * SPLITS.index(split)
+        collect(task, n, folder, seed=seed, split=split, max_attempts=3 * n, progress=progress)
+        have = load_demos(folder)
+    return have[:n]
+
+
+def run(
+    task: str = "mug_on_hanger",
+    scenes: int = 50,
+    splits: tuple[str, ...] = SPLITS,
+    *,
+    cache: str | Path = REPO / "runs" / "heldout",
+    num_candidates: int = 10,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate the shipped pick and place models of ``task`` on held-out scenes of each split.
+
+    Returns:
+        ``{"task", "splits": {SPLIT: {"pick": {"top1", "top10_coverage", ...}, "place": {...}}},
+        "propose_seconds", ...}``.
+    """
+    models = {s: PoseModel.load(checkpoint_path(task, s)) for s in ("pick", "place")}
+    cache = Path(cache)
+    report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
+    times = []
+    for split in splits:
+        demos = heldout_scenes(task, split, scenes, cache, progress=progress)
+        res = {}
+        for stage, model in models.items():
+            top1, cover, pos, ang = [], [], [], []
+            for i, demo in enumerate(demos):
+                s = demo.stage(stage)
+                t0 = time.perf_counter()
+                props = model.propose(s.scene, s.grasp, num_candidates, seed + i)
+                times.append(time.perf_counter() - t0)
+                errs = stage_errors(task, stage, demo, props.X_WG)
+                top1.append(errs[0].ok)
+                pos.append(errs[0].position)
+                ang.append(np.degrees(errs[0].angle))
+                cover.append(len({e.mode for e in errs if e.ok}) / num_modes(task, stage))
+            res[stage] = {
+                "top1": float(np.mean(top1)),
+                "top10_coverage": float(np.mean(cover)),
+                "top1_position_error_median_m": float(np.median(pos)),
+                "top1_angle_error_median_deg": float(np.median(ang)),
+                "scenes": len(demos),
+            }
+        report["splits"][split] = res
+    report["propose_seconds"] = float(np.median(times)) if times else float("nan")
+    report["num_candidates"] = num_candidates
+    report["checkpoints"] = {s: m.info for s, m in models.items()}
+    report["sampler"] = str(models["pick"].sampler)
+    report["machine"] = {"python": platform.python_version(), "cpu": platform.machine()}
+    return report
