@@ -1,0 +1,113 @@
+"""The full-stack diagram: it builds from each task's scenario, and the supervisor's transitions on
+fixed inputs (stub proposers): a failed plan moves to the next candidate, an empty cloud ends with its
+reason, only infeasible proposals end with NO_FEASIBLE_PICK, and a proposer error ends cleanly."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from _stubs import FixedProposer, GroundTruthPick
+
+from manip_system.sim.tasks import TASKS, sample_task_scenario
+from manip_system.systems import Outcome, Phase, build_full_stack, run_episode
+
+
+def _far_poses(k: int) -> np.ndarray:
+    """Top-down poses 2.5 m in front of the robot: out of reach."""
+    X = np.tile(np.diag([1.0, -1.0, -1.0, 1.0]), (k, 1, 1))
+    X[:, :3, 3] = (2.5, 0.0, 0.1)
+    X[:, 1, 3] = 0.05 * np.arange(k)
+    return X
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_full_stack_builds_with_named_subsystems_and_ports(task):
+    pick, place = FixedProposer(_far_poses(2)), FixedProposer(_far_poses(2), "place")
+    stack = build_full_stack(sample_task_scenario(task, 0), pick_proposer=pick, place_proposer=place,
+                             num_candidates=4, seed=3)
+    d = stack.diagram
+    for name in ("station", "observer", "proposer", "supervisor", "executor"):
+        assert d.GetSubsystemByName(name) is not None
+    sup = stack.supervisor
+    assert {sup.get_input_port(i).get_name() for i in range(sup.num_input_ports())} == {
+        "iiwa.position_measured", "iiwa.position_commanded", "wsg.state_measured", "progress", "observation",
+        "proposals"}
+    assert {sup.get_output_port(i).get_name() for i in range(sup.num_output_ports())} == {
+        "plan", "observation_request", "proposal_request", "status"}
+    assert [d.get_output_port(i).get_name() for i in range(d.num_output_ports())] == ["status", "plan"]
+    assert d.num_input_ports() == 0  # everything is wired inside
+    assert stack.observer.HasOutputPort("observation") and stack.observer.HasOutputPort("scene_point_cloud")
+    assert stack.supervisor.config.num_candidates == 4 and stack.supervisor.config.seed == 3
+    # At rest before the first observation: no requests, no plan, the command holds q0.
+    stack.simulator.AdvanceTo(0.2)
+    s = stack.status()
+    assert s.phase is Phase.SETTLE and s.outcome is Outcome.RUNNING and s.plan is None
+    assert s.observation_request is None and stack.proposer.num_calls == 0
+    q_cmd = stack.executor.GetOutputPort("iiwa.position").Eval(stack.executor.GetMyContextFromRoot(stack.context))
+    np.testing.assert_allclose(q_cmd, stack.station.scenario.q0, atol=1e-9)
+    # The pick-stage grasp cloud is the gripper's own geometry in G.
+    g = stack.supervisor.pick_grasp_cloud
+    assert g.frame == "G" and len(g) == 400 and np.abs(g.xyz).max() < 0.2
+
+
+class _UnreachableFirst(GroundTruthPick):
+    """An unreachable candidate first, then the ground-truth grasps."""
+
+    def propose(self, scene, grasp, num_samples=10, seed=0):
+        gt = super().propose(scene, grasp, num_samples - 1, seed)
+        X = np.concatenate([_far_poses(1), gt.X_WG])
+        return dataclasses.replace(gt, X_WG=X, scores=np.arange(len(X), 0, -1.0))
+
+
+def test_failed_plan_moves_to_next_candidate():
+    pick = _UnreachableFirst()
+    stack = build_full_stack(sample_task_scenario("bottle_on_tray", 0), pick_proposer=pick,
+                             place_proposer=FixedProposer(_far_poses(1), "place"), num_candidates=4)
+    pick.stack = stack
+    while stack.status().phase in (Phase.SETTLE, Phase.OBSERVE_PICK, Phase.PROPOSE_PICK):
+        stack.simulator.AdvanceTo(stack.context.get_time() + 0.05)
+        assert stack.context.get_time() < 2.0, stack.status().phase
+    s = stack.status()
+    assert s.phase is Phase.EXECUTE_PICK, s.reason
+    assert s.info["pick_index"] == 1
+    (rejections,) = s.info["pick_rejections"]
+    assert len(rejections) == 1 and rejections[0].startswith("candidate 0: ")
+    np.testing.assert_allclose(s.plan.key_pose("grasp").X_WG, s.proposals.X_WG[1], atol=1e-9)
+    assert s.plan.stage == "pick" and len(s.scene) >= 50 and s.timings["planning"] > 0
+
+
+def test_empty_cloud_ends_with_its_reason():
+    scenario = sample_task_scenario("mug_on_hanger", 0)
+    scenario = dataclasses.replace(scenario, perception=dataclasses.replace(
+        scenario.perception, crop_min=(5.0, 5.0, 5.0), crop_max=(6.0, 6.0, 6.0)))  # crops everything away
+    pick = FixedProposer(_far_poses(1))
+    stack = build_full_stack(scenario, pick_proposer=pick, place_proposer=FixedProposer(_far_poses(1), "place"))
+    out = run_episode(stack, timeout_s=5.0)
+    assert out["outcome"] == "empty_cloud" and "scene cloud has 0 points" in out["reason"], out["reason"]
+    assert not out["success"] and not out["pick_success"] and pick.calls == []
+    assert out["sim_seconds"] < 0.6 and out["phases"][-1][1] == "done"
+
+
+def test_only_infeasible_proposals_end_with_no_feasible_pick():
+    pick = FixedProposer(_far_poses(3))
+    stack = build_full_stack(sample_task_scenario("bottle_on_tray", 1), pick_proposer=pick,
+                             place_proposer=FixedProposer(_far_poses(1), "place"), num_candidates=3)
+    out = run_episode(stack, timeout_s=5.0)
+    assert out["outcome"] == "no_feasible_pick", out["reason"]
+    assert out["reason"].startswith("no pick candidate of 3 had a plan: candidate 0: ")
+    assert len(out["info"]["pick_rejections"][0]) == 3 and len(pick.calls) == 1
+    assert set(out["timings"]) >= {"perception", "proposal", "planning", "execution"}
+    assert out["timings"]["perception"] > 0 and out["timings"]["planning"] > 0
+
+
+def test_proposer_error_ends_with_no_feasible_pick():
+    class Broken:
+        def propose(self, scene, grasp, num_samples=10, seed=0):
+            raise ValueError("checkpoint gave NaN poses")
+
+    stack = build_full_stack(sample_task_scenario("bottle_on_tray", 1), pick_proposer=Broken(),
+                             place_proposer=Broken())
+    out = run_episode(stack, timeout_s=5.0)
+    assert out["outcome"] == "no_feasible_pick" and "NaN poses" in out["reason"], out

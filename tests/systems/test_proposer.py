@@ -1,0 +1,96 @@
+"""PoseProposer on its own: one propose call per request id, routing by stage, errors as results."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _stubs import FixedProposer
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+from manip_system.core.types import PointCloud
+from manip_system.systems import PoseProposer, ProposalRequest, SupervisorConfig, rank_approaches
+
+
+def _clouds(n: int = 30):
+    rng = np.random.default_rng(0)
+    return (PointCloud(rng.uniform(size=(n, 3)), np.full((n, 3), 0.5), "W"),
+            PointCloud(rng.uniform(size=(n // 2, 3)), np.full((n // 2, 3), 0.5), "G"))
+
+
+def _poses(k: int, x0: float) -> np.ndarray:
+    X = np.tile(np.eye(4), (k, 1, 1))
+    X[:, 0, 3] = x0 + 0.01 * np.arange(k)
+    return X
+
+
+def test_proposer_answers_each_request_once_and_routes_by_stage():
+    pick, place = FixedProposer(_poses(5, 0.5)), FixedProposer(_poses(3, 0.7), "place")
+    system = PoseProposer(pick, place)
+    scene, grasp = _clouds()
+    request = ProposalRequest("pick", scene, grasp, seed=7, num_samples=4)
+    builder = DiagramBuilder()
+    prop = builder.AddNamedSystem("proposer", system)
+    src = builder.AddSystem(ConstantValueSource(AbstractValue.Make(request)))
+    builder.Connect(src.get_output_port(), prop.GetInputPort("proposal_request"))
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    port = diagram.GetSubsystemByName("proposer").GetOutputPort("proposals")
+    sub = prop.GetMyContextFromRoot(ctx)
+    first = port.Eval(sub)
+    again = port.Eval(sub)
+    assert first.request_uid == request.uid and again is first
+    assert system.num_calls == 1 and pick.calls == [(30, 15, 7)] and place.calls == []
+    assert first.proposals.X_WG.shape == (4, 4, 4)
+    np.testing.assert_allclose(first.proposals.X_WG[:, 0, 3], [0.5, 0.51, 0.52, 0.53])
+    # A new request (new uid) is a new call; the place stage goes to the place proposer.
+    out = system.propose(ProposalRequest("place", scene, grasp, seed=3, num_samples=10))
+    assert system.num_calls == 2 and place.calls == [(30, 15, 3)] and len(out.proposals) == 3
+    assert out.proposals.stage == "place"
+
+
+def test_proposer_errors_become_results():
+    class Broken:
+        def propose(self, scene, grasp, num_samples=10, seed=0):
+            raise ValueError("scene cloud is empty")
+
+    system = PoseProposer(Broken(), FixedProposer(_poses(1, 0.5)))
+    scene, grasp = _clouds()
+    out = system.propose(ProposalRequest("pick", scene, grasp))
+    assert out.proposals is None and "empty" in out.error
+    with pytest.raises(ValueError, match="propose"):
+        PoseProposer(object(), Broken())
+    with pytest.raises(ValueError, match="stage"):
+        ProposalRequest("lift", scene, grasp)
+    with pytest.raises(ValueError, match="'W'"):
+        ProposalRequest("pick", grasp, scene)
+
+
+@pytest.mark.parametrize("field,value", [("period", 0.0), ("max_grasp_attempts", 0), ("closed_width", -1.0),
+                                         ("num_candidates", 0), ("settle_time", -0.1)])
+def test_supervisor_config_rejects_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        SupervisorConfig(**{field: value})
+
+
+def test_approach_threads_along_the_peg_away_from_the_post():
+    """A ring (a mug handle) around a horizontal peg whose root is at a post: the least blocked final
+    motion is along the peg towards the post (+x), not from above or from the post's side."""
+    rng = np.random.default_rng(1)
+    t = rng.uniform(0, 2 * np.pi, 400)
+    x = rng.uniform(0.0, 0.15, 400)
+    peg = np.stack([x, 0.005 * np.cos(t), 0.3 + 0.005 * np.sin(t)], 1)
+    zs = rng.uniform(0.0, 0.5, 400)
+    post = np.stack([0.16 + 0.01 * np.cos(t), 0.01 * np.sin(t), zs], 1)
+    a = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+    ring_G = np.stack([np.zeros_like(a), 0.012 * np.cos(a), 0.012 * np.sin(a)], 1)  # hole radius 12 mm
+    X_WG = np.eye(4)
+    X_WG[:3, 3] = (0.10, 0.0, 0.3)
+    ranked = rank_approaches(X_WG, ring_G, np.vstack([peg, post]))
+    best, count = ranked[0]
+    np.testing.assert_allclose(best, [1.0, 0.0, 0.0], atol=1e-9)
+    assert count == 0
+    counts = {tuple(np.round(d, 3)): c for d, c in ranked}
+    assert counts[(0.0, 0.0, -1.0)] >= 5  # from above, the ring sweeps through the peg
+    assert counts[(-1.0, 0.0, 0.0)] >= 10  # from the post's side it sweeps through the post
