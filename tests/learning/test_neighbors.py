@@ -11,6 +11,15 @@ import torch
 from manip_system.learning.neighbors import farthest_point_sampling, knn, radius, voxel_downsample
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One intra-op thread here (restored after): on the shared 2-core CPU two threads spin-wait."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _cloud(n: int, seed: int = 0, dtype=torch.float64) -> torch.Tensor:
     return torch.rand(n, 3, generator=torch.Generator().manual_seed(seed), dtype=dtype)
 

@@ -45,6 +45,15 @@ X_DEMO = torch.tensor(
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One intra-op thread here (restored after): on the shared 2-core CPU two threads spin-wait."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _model(dtype=torch.float64, config=SMALL, seed=0) -> ScoreModel:
     torch.manual_seed(seed)
     return ScoreModel(config, dtype=dtype)
