@@ -88,7 +88,12 @@ def _time(fn: Callable[[], object], repeats: int, warmup: int) -> tuple[float, f
 
 
 def run(
-    config: ScoreModelConfig | None = None, *, repeats: int = 15, seed: int = 0, threads: int = 1
+    config: ScoreModelConfig | None = None,
+    *,
+    repeats: int = 15,
+    seed: int = 0,
+    threads: int = 1,
+    compare_threads: bool = True,
 ) -> dict:
     """Run the benchmark; returns a JSON-ready report (times in seconds, medians).
 
@@ -99,6 +104,7 @@ def run(
         threads: torch intra-op threads for the main measurements; the score call and the
             training step are repeated with the other count (1 or 2) in ``times_<n>_threads_s``.
             The caller's thread setting is restored afterwards.
+        compare_threads: whether to take that second measurement.
     """
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -158,10 +164,11 @@ def run(
     # descheduled worker at every kernel (often 10x slower); on an idle machine they help a little.
     other_threads = 2 if threads == 1 else 1
     other: dict[str, float] = {}
-    torch.set_num_threads(other_threads)
-    with torch.no_grad():
-        other["score_16"] = _time(lambda: model.score(X16, t16, enc, genc), 3 * repeats, 5)[0]
-    other["train_step_20"] = _time(lambda: train_step(False), repeats, 2)[0]
+    if compare_threads:
+        torch.set_num_threads(other_threads)
+        with torch.no_grad():
+            other["score_16"] = _time(lambda: model.score(X16, t16, enc, genc), 3 * repeats, 5)[0]
+        other["train_step_20"] = _time(lambda: train_step(False), repeats, 2)[0]
     torch.set_num_threads(previous_threads)
 
     with tempfile.TemporaryDirectory() as d:

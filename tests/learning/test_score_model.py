@@ -436,10 +436,11 @@ def test_config_validation_names_the_field():
 def test_bench_model_report():
     from manip_system.learning.bench_model import run
 
-    report = run(TINY, repeats=1)
+    report = run(TINY, repeats=1, compare_threads=False)
     assert report["sizes"]["scene_points"] == 2000 and report["sizes"]["grasp_points"] == 300
     assert report["sizes"]["scale_nodes"] == [16, 8, 4]
     for key in ("encode_scene", "score_16", "train_step_20"):
         assert 0 < report["times_s"][key] < 60
     assert report["parameters"] == ScoreModel(TINY).num_parameters()
     assert report["config"]["scale_points"] == [16, 8, 4]
+    assert report["times_2_threads_s"] == {} and torch.get_num_threads() == 1  # restored
