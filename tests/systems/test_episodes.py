@@ -1,0 +1,91 @@
+"""Complete episodes in the full stack with stub proposers (each 15-60 s of wall time on 2 cores).
+
+- ground-truth proposals (the scripted grasp and place, computed from the true object pose inside the
+  stub only) succeed physically for one seed per task, with the documented outcome fields;
+- a grasp that closes on nothing is retried once with new proposals, then ends with GRASP_FAILED;
+- the object taken out of the gripper after the pick ends with GRASP_LOST, not a hang or crash.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _stubs import FixedProposer, GroundTruthPick, GroundTruthPlace
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialVelocity
+
+from manip_system.sim.tasks import TASK_OBJECTS, sample_task_scenario
+from manip_system.systems import TIMING_KEYS, Phase, build_full_stack, run_episode
+
+PHASES = ["settle", "observe_pick", "propose_pick", "execute_pick", "inspect", "observe_place", "propose_place",
+          "execute_place", "done"]
+
+
+def _gt_stack(task: str, seed: int):
+    pick, place = GroundTruthPick(), GroundTruthPlace()
+    stack = build_full_stack(sample_task_scenario(task, seed), pick_proposer=pick, place_proposer=place,
+                             num_candidates=6)
+    pick.stack = place.stack = stack
+    return stack
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task,seed", [("mug_on_hanger", 0), ("bottle_on_tray", 0)])
+def test_ground_truth_proposals_complete_the_episode(task, seed):
+    out = run_episode(_gt_stack(task, seed), timeout_s=40.0)
+    assert out["outcome"] == "success", out["reason"]
+    assert out["success"] and out["pick_success"] and out["place_success"], out
+    assert [p[1] for p in out["phases"]] == PHASES
+    pick = out["pick_check"]
+    assert pick["lift_m"] > 0.08 and pick["slip_m"] < 0.01 and pick["held_s"] >= 1.0, pick
+    if task == "mug_on_hanger":
+        assert "hanger" in out["place_check"]["touching"] and "world" not in out["place_check"]["touching"]
+    else:
+        assert out["place_check"]["tilt_deg"] < 15.0
+    # Measured grasp width: closed on the object, neither on nothing nor still open.
+    (width,) = out["info"]["grasp_widths"]
+    assert 0.003 < width < 0.06, width
+    assert out["info"]["grasp_attempts"] == 1 and out["info"]["proposer_calls"] == 2
+    for key in TIMING_KEYS:
+        assert out["timings"][key] > 0.0, key
+    assert out["timings"]["total"] >= sum(out["timings"][k] for k in TIMING_KEYS)
+    assert 5.0 < out["sim_seconds"] < 40.0
+
+
+@pytest.mark.slow
+def test_grasp_on_nothing_is_retried_then_fails():
+    # A free top-down grasp pose 12 cm above the table, away from every object: the fingers close on air.
+    X = np.diag([1.0, -1.0, -1.0, 1.0])
+    X[:3, 3] = (0.45, 0.0, 0.12)
+    pick = FixedProposer(X[None])
+    stack = build_full_stack(sample_task_scenario("bottle_on_tray", 0), pick_proposer=pick,
+                             place_proposer=FixedProposer(X[None], "place"))
+    out = run_episode(stack, timeout_s=30.0)
+    assert out["outcome"] == "grasp_failed", out["reason"]
+    assert "grasp 2 of 2 closed on nothing" in out["reason"]
+    assert len(pick.calls) == 2 and pick.calls[0][2] != pick.calls[1][2]  # re-proposed with a new seed
+    assert len(out["info"]["grasp_widths"]) == 2 and max(out["info"]["grasp_widths"]) < 0.003
+    assert [p[1] for p in out["phases"]].count("observe_pick") == 2  # re-observed
+    assert not out["pick_success"] and not out["success"]
+
+
+@pytest.mark.slow
+def test_object_removed_after_pick_ends_with_grasp_lost():
+    stack = _gt_stack("bottle_on_tray", 1)
+    obj = TASK_OBJECTS["bottle_on_tray"][0]
+    removed = []
+
+    def take_away(st, status):
+        if status.phase is Phase.INSPECT and not removed:
+            plant = st.station.plant
+            body = plant.get_body(plant.GetBodyIndices(st.station.objects[obj])[0])
+            plant.SetFreeBodyPose(st.plant_context, body, RigidTransform([0.3, -0.45, 0.002]))
+            plant.SetFreeBodySpatialVelocity(st.plant_context, body, SpatialVelocity(np.zeros(6)))
+            removed.append(st.context.get_time())
+
+    out = run_episode(stack, timeout_s=30.0, callback=take_away)
+    assert removed, "the episode never reached the inspection phase"
+    assert out["outcome"] == "grasp_lost", out["reason"]
+    assert out["reason"].startswith("object lost in inspect")
+    assert out["sim_seconds"] < removed[0] + 1.0  # detected within a second, no hang
+    assert not out["success"] and not out["place_success"]
