@@ -12,6 +12,7 @@ from _stubs import FixedProposer, GroundTruthPick
 
 from manip_system.sim.tasks import TASKS, sample_task_scenario
 from manip_system.systems import Outcome, Phase, build_full_stack, run_episode
+from manip_system.viz.meshcat_draw import start_meshcat
 
 
 def _far_poses(k: int) -> np.ndarray:
@@ -38,6 +39,8 @@ def test_full_stack_builds_with_named_subsystems_and_ports(task):
         "plan", "observation_request", "proposal_request", "status"}
     assert [d.get_output_port(i).get_name() for i in range(d.num_output_ports())] == ["status", "plan"]
     assert d.num_input_ports() == 0  # everything is wired inside
+    dot = d.GetGraphvizString(max_depth=1)
+    assert all(name in dot for name in ("supervisor", "proposer", "observer", "executor", "station"))
     assert stack.observer.HasOutputPort("observation") and stack.observer.HasOutputPort("scene_point_cloud")
     assert stack.supervisor.config.num_candidates == 4 and stack.supervisor.config.seed == 3
     # At rest before the first observation: no requests, no plan, the command holds q0.
@@ -92,9 +95,13 @@ def test_empty_cloud_ends_with_its_reason():
 
 def test_only_infeasible_proposals_end_with_no_feasible_pick():
     pick = FixedProposer(_far_poses(3))
+    meshcat = start_meshcat()
     stack = build_full_stack(sample_task_scenario("bottle_on_tray", 1), pick_proposer=pick,
-                             place_proposer=FixedProposer(_far_poses(1), "place"), num_candidates=3)
+                             place_proposer=FixedProposer(_far_poses(1), "place"), num_candidates=3, meshcat=meshcat)
     out = run_episode(stack, timeout_s=5.0)
+    # Meshcat shows the fused cloud and every candidate as a triad.
+    assert meshcat.HasPath("supervisor/scene_cloud")
+    assert all(meshcat.HasPath(f"supervisor/pick_candidates/{i:03d}/z") for i in range(3))
     assert out["outcome"] == "no_feasible_pick", out["reason"]
     assert out["reason"].startswith("no pick candidate of 3 had a plan: candidate 0: ")
     assert len(out["info"]["pick_rejections"][0]) == 3 and len(pick.calls) == 1
