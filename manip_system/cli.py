@@ -20,6 +20,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "model": ("manip_system.learning.bench_model:run", "score-model encode/score/train-step timing"),
     "planner": ("manip_system.planning.benchmark:run", "candidate filtering and full plan timing"),
     "propose": ("manip_system.eval.propose_bench:run", "offline top-1 accuracy of the shipped models"),
+    "learner": ("manip_system.learning.pose_model:benchmark", "training and propose speed, fast vs full sampler"),
 }
 
 
