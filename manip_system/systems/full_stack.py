@@ -15,6 +15,7 @@ Exported: ``status`` (the supervisor's state) and ``plan``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -140,7 +141,7 @@ def build_full_stack(
         raise ValueError(f"scenario {scenario.name!r} has no cameras; the full stack needs them")
     planner_config = planner_config or default_planner_config(task)
     sup_cfg = supervisor_config or SupervisorConfig()
-    sup_cfg = SupervisorConfig(**{**sup_cfg.__dict__, "num_candidates": num_candidates, "seed": seed})
+    sup_cfg = dataclasses.replace(sup_cfg, num_candidates=num_candidates, seed=seed)
 
     station = build_station(scenario, meshcat=meshcat)
     builder = DiagramBuilder()

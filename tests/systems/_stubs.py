@@ -54,9 +54,14 @@ class GroundTruthPick:
 
 
 class GroundTruthPlace:
-    """The scripted place pose for the grasp as it is now, with the scripted approach as a hint."""
+    """The scripted place pose for the grasp as it is now; with ``hint``, the scripted approach direction
+    goes along in ``info["approach_W"]`` (else the supervisor derives it). ``true_approach`` keeps it."""
 
     stack = None
+
+    def __init__(self, hint: bool = True) -> None:
+        self.hint = hint
+        self.true_approach: np.ndarray | None = None
 
     def propose(self, scene: PointCloud, grasp: PointCloud, num_samples: int = 10, seed: int = 0) -> PoseProposals:
         st = self.stack
@@ -65,4 +70,5 @@ class GroundTruthPlace:
         X_GO = np.linalg.inv(st.X_WG()) @ st.X_WO(obj_name)
         X_WG = (X_WO_target @ np.linalg.inv(X_GO))[None]
         u = np.array([0.0, 0.0, -1.0]) if approach is None else np.asarray(approach, dtype=float)
-        return PoseProposals(X_WG, np.zeros(1), "place", {"approach_W": u[None]})
+        self.true_approach = u
+        return PoseProposals(X_WG, np.zeros(1), "place", {"approach_W": u[None]} if self.hint else {})

@@ -8,6 +8,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from _stubs import FixedProposer, GroundTruthPick, GroundTruthPlace
@@ -21,19 +23,23 @@ PHASES = ["settle", "observe_pick", "propose_pick", "execute_pick", "inspect", "
           "execute_place", "done"]
 
 
-def _gt_stack(task: str, seed: int):
-    pick, place = GroundTruthPick(), GroundTruthPlace()
+def _gt_stack(task: str, seed: int, hint: bool = True):
+    pick, place = GroundTruthPick(), GroundTruthPlace(hint)
     stack = build_full_stack(sample_task_scenario(task, seed), pick_proposer=pick, place_proposer=place,
                              num_candidates=6)
     pick.stack = place.stack = stack
-    return stack
+    return stack, place
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task,seed", [("mug_on_hanger", 0), ("bottle_on_tray", 0)])
-def test_ground_truth_proposals_complete_the_episode(task, seed):
-    out = run_episode(_gt_stack(task, seed), timeout_s=40.0)
+@pytest.mark.parametrize("task,seed,hint", [("mug_on_hanger", 0, False), ("bottle_on_tray", 0, True)])
+def test_ground_truth_proposals_complete_the_episode(task, seed, hint):
+    """The mug's place comes without an approach hint: the supervisor derives the threading direction
+    from the clouds (within 15 deg of the true peg axis); the bottle's comes with the hint."""
+    stack, place = _gt_stack(task, seed, hint)
+    out = run_episode(stack, timeout_s=40.0)
     assert out["outcome"] == "success", out["reason"]
+    assert json.loads(json.dumps(out)) == out  # JSON-ready
     assert out["success"] and out["pick_success"] and out["place_success"], out
     assert [p[1] for p in out["phases"]] == PHASES
     pick = out["pick_check"]
@@ -50,6 +56,9 @@ def test_ground_truth_proposals_complete_the_episode(task, seed):
         assert out["timings"][key] > 0.0, key
     assert out["timings"]["total"] >= sum(out["timings"][k] for k in TIMING_KEYS)
     assert 5.0 < out["sim_seconds"] < 40.0
+    u = np.asarray(out["info"]["place_approach_W"])
+    angle = np.degrees(np.arccos(np.clip(u @ place.true_approach / np.linalg.norm(u), -1.0, 1.0)))
+    assert angle < (15.0 if not hint else 1e-3), (u, place.true_approach)
 
 
 @pytest.mark.slow
@@ -71,7 +80,7 @@ def test_grasp_on_nothing_is_retried_then_fails():
 
 @pytest.mark.slow
 def test_object_removed_after_pick_ends_with_grasp_lost():
-    stack = _gt_stack("bottle_on_tray", 1)
+    stack, _ = _gt_stack("bottle_on_tray", 1)
     obj = TASK_OBJECTS["bottle_on_tray"][0]
     removed = []
 
