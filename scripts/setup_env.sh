@@ -7,7 +7,8 @@ VENV="$ROOT/.venv"
 PY="${PYTHON:-python3}"
 
 # Open3D links against libusb-1.0, which pip cannot install.
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+# (grep reads everything: `grep -q` would end the pipe early and fail it under pipefail)
+if ! ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; then
   if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
     echo "[setup] installing libusb-1.0-0 (needed by Open3D)"
     (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0) >/dev/null

@@ -38,15 +38,17 @@ from manip_system.sim.gripper_cloud import gripper_cloud
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.runner import StationRunner
 from manip_system.sim.station import Station, build_station
-from manip_system.sim.tasks import GRASP_OPENING, TASK_OBJECTS, sample_task_scenario
+from manip_system.sim.tasks import (
+    GRASP_OPENING,
+    TASK_OBJECTS,
+    inspection_pose,
+    sample_task_scenario,
+)
 
 #: Largest tilt of a demonstrated mug approach away from vertical, about the rim's tangent [rad].
 MAX_APPROACH_TILT = 0.3
 #: Minimum lift for a pick to count (as in the evaluation) [m].
 MIN_LIFT = 0.08
-#: Where G shows a held object to the cameras (world frame, metres): high above the middle of the
-#: table, so the grasp-cloud crop holds nothing but the gripper and the object.
-INSPECTION_POINT = (0.45, 0.0, 0.45)
 
 
 @dataclass(frozen=True)
@@ -63,19 +65,6 @@ def _rot_y(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     X = np.eye(4)
     X[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
-    return X
-
-
-def inspection_pose(X_WG: np.ndarray) -> np.ndarray:
-    """Where the held object is shown to the cameras: G at :data:`INSPECTION_POINT`, pointing down,
-    with the gripper's current heading."""
-    x = X_WG[:3, 0].copy()
-    x[2] = 0.0
-    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
-    z = np.array([0.0, 0.0, -1.0])
-    X = np.eye(4)
-    X[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    X[:3, 3] = INSPECTION_POINT
     return X
 
 

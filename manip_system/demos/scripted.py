@@ -22,10 +22,8 @@ from manip_system.planning.plans import Plan
 from manip_system.sim.conversions import drake_to_cloud
 from manip_system.sim.runner import StationRunner
 from manip_system.sim.station import Station, build_station
-from manip_system.sim.tasks import GRASP_OPENING, TASK_OBJECTS, sample_task_scenario
+from manip_system.sim.tasks import GRASP_OPENING, LIFT_HEIGHT, TASK_OBJECTS, sample_task_scenario
 
-#: Lift height of scripted picks [m] and the hold after it [s].
-LIFT_HEIGHT = 0.15
 #: Time after release before the place is judged [s].
 SETTLE_AFTER_RELEASE = 3.0
 
@@ -157,9 +155,14 @@ def observe(station: Station, runner: StationRunner):
     return cloud
 
 
+def task_planner_config(task: str) -> PlannerConfig:
+    """Planner settings of every episode of ``task`` (scripted, demonstrated and learned)."""
+    return PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task], num_seeds=8)
+
+
 def make_planner(station: Station, runner: StationRunner, task: str) -> Planner:
     """The planner for scripted and demonstrated episodes of ``task`` in ``runner``'s diagram."""
-    config = PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task], num_seeds=8)
+    config = task_planner_config(task)
     return Planner(
         CollisionModel(runner.diagram, station.plant, station.scene_graph,
                        iiwa=station.robot.iiwa, wsg=station.robot.wsg, config=config)

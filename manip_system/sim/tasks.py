@@ -28,6 +28,11 @@ TASKS = ("mug_on_hanger", "bottle_on_tray")
 TASK_OBJECTS = {"mug_on_hanger": ("mug", "hanger"), "bottle_on_tray": ("bottle", "tray")}
 #: WSG opening before a grasp [m]: a rim grasp keeps the inner finger clear of the mug's far wall.
 GRASP_OPENING = {"mug_on_hanger": 0.07, "bottle_on_tray": 0.09}
+#: Lift of every pick [m].
+LIFT_HEIGHT = 0.15
+#: Where G shows a held object to the cameras (world frame, metres): high above the middle of the
+#: table, so the grasp-cloud crop holds nothing but the gripper and the object.
+INSPECTION_POINT = (0.45, 0.0, 0.45)
 #: Distractor kinds in demonstrations, and the kinds only the unseen-clutter split uses.
 SEEN_CLUTTER = ("box", "can")
 UNSEEN_CLUTTER = ("sphere",)
@@ -81,6 +86,18 @@ LAYOUTS = {
 
 #: Where distractors may go: the free table area between and beside the task objects.
 CLUTTER_RANGE = PoseRange(x=(0.35, 0.75), y=(-0.42, 0.42), yaw=(-np.pi, np.pi))
+
+
+def inspection_pose(X_WG: np.ndarray) -> np.ndarray:
+    """The pose of G that shows a held object to the cameras: at :data:`INSPECTION_POINT`, pointing
+    down, keeping the gripper's current heading about the vertical."""
+    x = np.array([X_WG[0, 0], X_WG[1, 0], 0.0])
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    X = np.eye(4)
+    X[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    X[:3, 3] = INSPECTION_POINT
+    return X
 
 
 def _clearance_ok(p: np.ndarray, others: list[np.ndarray], min_distance: float) -> bool:

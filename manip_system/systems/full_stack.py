@@ -25,6 +25,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
+from manip_system.demos.scripted import task_planner_config
 from manip_system.eval import success
 from manip_system.planning.collision import CollisionModel
 from manip_system.planning.config import PlannerConfig
@@ -46,8 +47,6 @@ from manip_system.systems.supervisor import (
     SupervisorState,
 )
 
-#: Lift of the pick plans [m] (as the scripted episodes).
-LIFT_HEIGHT = 0.15
 #: Minimum lift for pick success [m] and time the object must stay held [s] (issue 7).
 MIN_LIFT, MIN_HOLD = 0.08, 1.0
 #: Time after the supervisor finishes (release and retreat done) before the place is judged [s].
@@ -104,7 +103,7 @@ class FullStack:
 
 def default_planner_config(task: str) -> PlannerConfig:
     """The planner settings of the scripted episodes for ``task``."""
-    return PlannerConfig(lift_height=LIFT_HEIGHT, grasp_width_open=GRASP_OPENING[task], num_seeds=8)
+    return task_planner_config(task)
 
 
 def build_full_stack(

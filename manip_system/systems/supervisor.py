@@ -33,6 +33,7 @@ from manip_system.planning.planner import Planner
 from manip_system.planning.plans import GripperAction, KeyPose, Plan, PlanSegment, Rejection
 from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
+from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import rank_approaches
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
@@ -428,8 +429,6 @@ class Supervisor(LeafSystem):
 
     def _inspection_plan(self, context: Context) -> Plan | None:
         """A joint motion to the inspection pose, gripper kept closed; None when unreachable."""
-        from manip_system.demos.demonstrator import inspection_pose
-
         planner, cfg = self.planner, self.planner.config
         q = np.asarray(self._q_cmd.Eval(context), dtype=float)
         X_target = inspection_pose(planner.model.X_WG(q))

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from manip_system.demos.scripted import LIFT_HEIGHT, run_scripted_episode
+from manip_system.demos.scripted import run_scripted_episode
+from manip_system.sim.tasks import LIFT_HEIGHT
 
 CASES = [("mug_on_hanger", s) for s in (0, 1, 3)] + [("bottle_on_tray", s) for s in (0, 1, 2)]
 

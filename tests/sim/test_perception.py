@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pydrake.geometry import Role
 
 from manip_system.core.types import PointCloud
 from manip_system.sim.cloud_io import read_ply, write_ply
