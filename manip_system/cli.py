@@ -55,16 +55,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    if not args.scripted:
-        raise CliError("the learned pipeline is not available yet; use --scripted")
-    run_scripted_episode = _load("manip_system.demos.scripted:run_scripted_episode")
     meshcat = None
-    if args.meshcat:
+    if args.meshcat or args.record:
         meshcat = _load("manip_system.viz.meshcat_draw:start_meshcat")()
         print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
-    result = run_scripted_episode(
-        task=args.task, seed=args.seed, split=args.split, meshcat=meshcat, record=args.record
-    )
+    if args.scripted:
+        run = _load("manip_system.demos.scripted:run_scripted_episode")
+        result = run(task=args.task, seed=args.seed, split=args.split, meshcat=meshcat, record=args.record)
+    else:
+        run = _load("manip_system.systems.full_stack:run_learned_episode")
+        result = run(args.task, args.seed, split=args.split, checkpoints=args.checkpoints,
+                     meshcat=meshcat, record=args.record)
     _print_result(result, args.json)
     return 0 if result.get("success") else 1
 
@@ -133,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
     run.add_argument("--split", choices=SPLITS, default="default", help="scene distribution")
     run.add_argument("--scripted", action="store_true", help="ground-truth scripted grasp and place")
+    run.add_argument("--checkpoints", metavar="DIR", help="folder of {task}_{pick,place}.pt (default: models/checkpoints)")
     run.add_argument("--meshcat", action="store_true", help="show the episode in Meshcat (localhost)")
     run.add_argument("--record", metavar="FILE.html", help="write a standalone Meshcat recording")
     run.add_argument("--json", action="store_true", help="print one JSON object")

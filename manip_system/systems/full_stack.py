@@ -19,6 +19,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,6 +48,8 @@ from manip_system.systems.supervisor import (
     SupervisorState,
 )
 
+#: The shipped pick and place checkpoints, ``{task}_{stage}.pt``.
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "models" / "checkpoints"
 #: Minimum lift for pick success [m] and time the object must stay held [s] (issue 7).
 MIN_LIFT, MIN_HOLD = 0.08, 1.0
 #: Time after the supervisor finishes (release and retreat done) before the place is judged [s].
@@ -295,3 +298,62 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
     return x
+
+
+def run_learned_episode(
+    task: str,
+    seed: int = 0,
+    *,
+    split: str = "default",
+    checkpoints: str | Path | None = None,
+    meshcat: Any = None,
+    record: str | Path | None = None,
+    num_candidates: int = 10,
+) -> dict[str, Any]:
+    """One complete episode with the shipped (or given) pick and place checkpoints.
+
+    Args:
+        task: "mug_on_hanger" or "bottle_on_tray".
+        seed: scene seed; split: scene distribution (``manip_system.sim.tasks.SPLITS``).
+        checkpoints: folder holding ``{task}_pick.pt`` and ``{task}_place.pt`` (default:
+            ``models/checkpoints``).
+        meshcat: a Meshcat instance to draw in; record: write a standalone HTML recording there.
+        num_candidates: K candidates per proposal.
+
+    Raises:
+        FileNotFoundError: a checkpoint is missing (the message says how to train it).
+    """
+    from manip_system.learning.pose_model import PoseModel
+    from manip_system.sim.tasks import sample_task_scenario
+
+    folder = Path(checkpoints) if checkpoints is not None else CHECKPOINTS
+    models = {}
+    for stage in ("pick", "place"):
+        path = folder / f"{task}_{stage}.pt"
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"no checkpoint {path}; train one with `manip-system train --task {task} --stage {stage} "
+                f"--demos DIR --out {path}` (see README)"
+            )
+        models[stage] = PoseModel.load(path)
+    t0 = time.perf_counter()
+    stack = build_full_stack(
+        sample_task_scenario(task, seed, split),
+        pick_proposer=models["pick"], place_proposer=models["place"],
+        meshcat=meshcat, num_candidates=num_candidates, seed=seed,
+    )
+    build_s = time.perf_counter() - t0
+    if record and meshcat is not None:
+        meshcat.StartRecording()
+    try:
+        out = run_episode(stack)
+    finally:
+        if record and meshcat is not None:
+            from manip_system.viz.meshcat_draw import save_recording
+
+            meshcat.StopRecording()
+            meshcat.PublishRecording()
+            save_recording(meshcat, record)
+    out["timings"]["build"] = build_s
+    out.update(seed=seed, split=split, checkpoints={k: m.info for k, m in models.items()})
+    return out
