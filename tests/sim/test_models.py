@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _worlds import table_world
 from pydrake.geometry import Role, Sphere
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
@@ -285,18 +286,7 @@ def _lift_sim(obj, X_OG, opening: float):
 
     Returns the object's height after the lift and its slip relative to the gripper over the hold.
     """
-    from pydrake.geometry import (
-        AddContactMaterial,
-        AddRigidHydroelasticProperties,
-        Box,
-        ProximityProperties,
-    )
     from pydrake.math import RigidTransform
-    from pydrake.multibody.plant import (
-        ApplyMultibodyPlantConfig,
-        CoulombFriction,
-        MultibodyPlantConfig,
-    )
     from pydrake.multibody.tree import PdControllerGains, PrismaticJoint, SpatialInertia
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.primitives import TrajectorySource
@@ -305,21 +295,7 @@ def _lift_sim(obj, X_OG, opening: float):
     from manip_system.core.frames import X_GB
 
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.002)
-    ApplyMultibodyPlantConfig(
-        MultibodyPlantConfig(
-            time_step=0.002,
-            discrete_contact_approximation="sap",
-            contact_model="hydroelastic_with_fallback",
-        ),
-        plant,
-    )
-    table = ProximityProperties()
-    AddRigidHydroelasticProperties(0.01, table)
-    AddContactMaterial(1.0, None, CoulombFriction(1.0, 1.0), table)
-    plant.RegisterCollisionGeometry(
-        plant.world_body(), RigidTransform([0, 0, -0.05]), Box(1, 1, 0.1), "table", table
-    )
+    plant, _ = table_world(builder)
     parser = models.make_parser(plant)
     res = models.configure_package_map(parser.package_map())
     (wsg,) = parser.AddModelsFromString(models.wsg_sdf_with_pads(res.wsg_file()), "sdf")

@@ -7,6 +7,7 @@ import itertools
 
 import numpy as np
 import pytest
+from _worlds import table_world
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
@@ -395,36 +396,11 @@ def test_model_file_objects(tmp_path):
 def test_mug_released_at_hang_pose_hangs_on_the_peg():
     """Released at X_O_mug_hang, the mug drops onto the peg and, 3 s later, still hangs on it
     (it may still swing a little), touching the hanger and not the table."""
-    from pydrake.geometry import (
-        AddContactMaterial,
-        AddRigidHydroelasticProperties,
-        Box,
-        ProximityProperties,
-    )
-    from pydrake.multibody.plant import (
-        ApplyMultibodyPlantConfig,
-        CoulombFriction,
-        MultibodyPlantConfig,
-    )
     from pydrake.systems.analysis import Simulator
 
     m, h = Mug.sample(1), Hanger.sample(1)
     builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.002)
-    ApplyMultibodyPlantConfig(
-        MultibodyPlantConfig(
-            time_step=0.002,
-            discrete_contact_approximation="sap",
-            contact_model="hydroelastic_with_fallback",
-        ),
-        plant,
-    )
-    table = ProximityProperties()
-    AddRigidHydroelasticProperties(0.01, table)
-    AddContactMaterial(1.0, None, CoulombFriction(1.0, 1.0), table)
-    plant.RegisterCollisionGeometry(
-        plant.world_body(), RigidTransform([0, 0, -0.05]), Box(1, 1, 0.1), "table", table
-    )
+    plant, scene_graph = table_world(builder)
     m.add_to_plant(plant, "mug")
     h.add_to_plant(plant, "hanger")
     plant.Finalize()
