@@ -10,6 +10,7 @@ import importlib
 import json
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from manip_system.sim.tasks import SPLITS, TASKS  # light: no Drake import
 
@@ -87,8 +88,6 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     demos_dir = Path(args.demos)
     if not demos_dir.is_dir():
         raise CliError(f"--demos {demos_dir} is not a folder of demo_XXXX.npz files")
@@ -119,6 +118,17 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"{args.task}/{args.stage}: {report['steps']} steps in {report['wall_s']:.0f} s "
             f"({report['steps_per_s']:.2f} steps/s), final loss {report['final_loss']:.4f} -> {args.out}"
         )
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    evaluate = _load("manip_system.eval.runner:evaluate")
+    report = evaluate(args.task, args.split, args.episodes, args.out, workers=args.workers, seed=args.seed,
+                      scripted=args.scripted, checkpoints=args.checkpoints, progress=not args.json)
+    if args.json:
+        print(json.dumps(report["summary"], default=float))
+    else:
+        print((Path(args.out) / "results.md").read_text())
     return 0
 
 
@@ -159,6 +169,18 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue from --out if it exists")
     train.add_argument("--json", action="store_true", help="print one JSON report")
     train.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="run many episodes and write a Table-1 style report")
+    ev.add_argument("--task", choices=TASKS, required=True)
+    ev.add_argument("--split", choices=SPLITS, default="default")
+    ev.add_argument("--episodes", type=int, default=50)
+    ev.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    ev.add_argument("--seed", type=int, default=0, help="first scene seed")
+    ev.add_argument("--out", required=True, metavar="DIR", help="results.json, results.md (resumes)")
+    ev.add_argument("--scripted", action="store_true", help="evaluate the ground-truth scripted policy")
+    ev.add_argument("--checkpoints", metavar="DIR", help="learned policy checkpoints (default: shipped)")
+    ev.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ev.set_defaults(func=cmd_eval)
 
     bench = sub.add_parser("bench", help="run a benchmark and print its report")
     bench.add_argument(
