@@ -132,6 +132,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_diagram(args: argparse.Namespace) -> int:
+    render = _load("manip_system.viz.diagrams:render_diagrams")
+    for path in render(args.out) if args.out else render():
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="manip-system",
@@ -181,6 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--checkpoints", metavar="DIR", help="learned policy checkpoints (default: shipped)")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")
     ev.set_defaults(func=cmd_eval)
+
+    diag = sub.add_parser("diagram", help="render every scenario's system diagram into diagrams/")
+    diag.add_argument("--out", default=None, metavar="DIR", help="output folder (default: diagrams/)")
+    diag.set_defaults(func=cmd_diagram)
 
     bench = sub.add_parser("bench", help="run a benchmark and print its report")
     bench.add_argument(
