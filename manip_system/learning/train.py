@@ -47,8 +47,21 @@ RESUMABLE_CHANGES = ("steps", "checkpoint_every", "device", "threads")
 
 def _default_times() -> TrainTimeConfig:
     return TrainTimeConfig(
-        intervals=((0.2, 1.0), (0.04, 0.2), (0.008, 0.04)), samples_per_interval=7
+        intervals=((0.2, 1.0), (0.04, 0.2), (0.008, 0.04), (0.0005, 0.008)),
+        samples_per_interval=7,
     )
+
+
+#: Length unit of the translational loss term in training. The rotational score is of order
+#: 1/(rotation_scale·√t) and the translational one of order 1/(translation_scale·√t) [1/m], so a
+#: unit near translation_scale/rotation_scale (0.06 m) weighs them alike. With 0.01 m the
+#: translation carried ~1/36 of the loss and was not learned on the real demonstrations (its
+#: denoising loss stayed above that of a zero prediction at t <= 0.03); 0.1 m learns it.
+TRAIN_LOSS_LENGTH_UNIT = 0.1
+
+
+def _default_diffusion() -> diffusion.DiffusionConfig:
+    return diffusion.DiffusionConfig(loss_length_unit=TRAIN_LOSS_LENGTH_UNIT)
 
 
 @dataclass(frozen=True)
@@ -58,9 +71,11 @@ class TrainConfig:
     Attributes:
         steps: total optimizer steps (one demonstration each).
         lr: Adam learning rate.
-        times: diffusion times drawn per step; default 7 in each of [0.2, 1], [0.04, 0.2] and
-            [0.008, 0.04] (21 noisy poses, down to the sampler's last time 0.01).
-        diffusion: kernel scales, contact radius, loss length unit.
+        times: diffusion times drawn per step; default 7 in each of [0.2, 1], [0.04, 0.2],
+            [0.008, 0.04] and [0.0005, 0.008] (28 noisy poses, below the sampler's last time
+            0.001, where the kernel spread is ~5 mm / ~4.5 degrees).
+        diffusion: kernel scales, contact radius, loss length unit (default
+            :data:`TRAIN_LOSS_LENGTH_UNIT`).
         model: score-model sizes.
         color_jitter: std of the per-cloud, per-channel colour gain and offset (0 disables).
         position_noise: std of the per-point position noise [m] (0 disables).
@@ -74,9 +89,9 @@ class TrainConfig:
     """
 
     steps: int = 1500
-    lr: float = 3e-4
+    lr: float = 1e-3
     times: TrainTimeConfig = field(default_factory=_default_times)
-    diffusion: diffusion.DiffusionConfig = field(default_factory=diffusion.DiffusionConfig)
+    diffusion: diffusion.DiffusionConfig = field(default_factory=_default_diffusion)
     model: ScoreModelConfig = field(default_factory=ScoreModelConfig)
     color_jitter: float = 0.03
     position_noise: float = 0.001

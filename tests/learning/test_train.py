@@ -97,7 +97,7 @@ def test_resume_rejects_mismatches(tmp_path: Path, demos: list) -> None:
     path = tmp_path / "c.pt"
     train(demos, "pick", path, _cfg(steps=2), progress=False)
     with pytest.raises(ValueError, match="TrainConfig.lr"):
-        train(demos, "pick", path, _cfg(steps=4, lr=1e-3), resume=True, progress=False)
+        train(demos, "pick", path, _cfg(steps=4, lr=3e-4), resume=True, progress=False)
     with pytest.raises(ValueError, match="fingerprint"):
         train(demos[:1], "pick", path, _cfg(steps=4), resume=True, progress=False)
     with pytest.raises(ValueError, match="pick, cannot resume synthetic_mug/place"):
@@ -130,7 +130,10 @@ def test_config_dict_is_json_ready() -> None:
 
     d = to_dict(TrainConfig())
     assert config_from_dict(json.loads(json.dumps(d))) == TrainConfig()
-    assert TrainConfig().times.batch_size == 21
+    assert TrainConfig().times.batch_size == 28
+    # the fine interval reaches below the sampler's end; translation weighted per 0.1 m
+    assert min(lo for lo, _ in TrainConfig().times.intervals) == 0.0005
+    assert TrainConfig().diffusion.loss_length_unit == 0.1 and TrainConfig().lr == 1e-3
 
 
 def test_save_checkpoint_is_atomic(tmp_path: Path, demos: list) -> None:
