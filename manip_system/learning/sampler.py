@@ -38,6 +38,8 @@ magnitude of the final score ``√t (|s_ω|² + (0.01 m · |s_v|)²)^{1/2}`` (a 
 small score). Samples are then taken greedily by that score, skipping any within the cluster
 tolerance of one already taken (one representative per mode); when fewer than K modes exist, the
 skipped samples follow with their score minus 1 (so scores ≤ 0 mark duplicates of a better one).
+Samples whose grasp cloud stays farther than :attr:`SamplerConfig.max_contact_gap` from the scene
+cloud (:func:`contact_gaps`; lost samples floating off the scene) lose 2 more and rank last.
 """
 
 from __future__ import annotations
@@ -97,6 +99,10 @@ class SamplerConfig:
         max_translation_steps: clip on the translational drift per step, in units of σ(t).
         cluster_translation: ranking cluster radius in translation [m].
         cluster_rotation_deg: ranking cluster radius in rotation [degrees].
+        max_contact_gap: ranking demotes a sample whose grasp cloud, placed at the sample, comes
+            no closer than this to the scene cloud [m] (0 disables): every demonstrated pose has
+            its gripper or held object within 1-3.5 cm of the scene, while lost samples float
+            tens of cm away.
     """
 
     stages: tuple[SamplerStage, ...] = field(default_factory=_fast_stages)
@@ -111,6 +117,7 @@ class SamplerConfig:
     max_translation_steps: float = 3.0
     cluster_translation: float = 0.01
     cluster_rotation_deg: float = 5.0
+    max_contact_gap: float = 0.06
 
     def __post_init__(self) -> None:
         if len(self.stages) == 0 or not all(isinstance(s, SamplerStage) for s in self.stages):
@@ -131,10 +138,12 @@ class SamplerConfig:
             "max_translation_steps",
             "cluster_translation",
             "cluster_rotation_deg",
+            "max_contact_gap",
         ):
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            if not ok or v < 0 or (v == 0 and name not in ("noise_scale", "init_margin")):
+            zero_ok = ("noise_scale", "init_margin", "max_contact_gap")
+            if not ok or v < 0 or (v == 0 and name not in zero_ok):
                 raise ValueError(f"SamplerConfig.{name} must be a finite number > 0, got {v!r}")
         for name, lo in (("final_steps", 0), ("num_particles", 1)):
             v = getattr(self, name)
@@ -268,8 +277,28 @@ def pairwise_close(X: Tensor, translation: float, rotation_rad: float) -> Tensor
     return (d_t <= translation) & (torch.arccos(cos) <= rotation_rad)
 
 
+def contact_gaps(X: Tensor, scene_xyz: Tensor, grasp_xyz: Tensor, max_points: int = 256) -> Tensor:
+    """``[P]`` closest distance [m] between the grasp cloud placed at each ``X [P, 4, 4]`` and the
+    scene (``scene_xyz [N, 3]`` in W, ``grasp_xyz [M, 3]`` in G; the grasp cloud is thinned to at
+    most ``max_points`` by a regular stride)."""
+    from scipy.spatial import cKDTree
+
+    g = grasp_xyz.detach().to("cpu", torch.float64)
+    g = g[:: max(1, math.ceil(g.shape[0] / max_points))]
+    p = torch.einsum("pij,mj->pmi", X[:, :3, :3], g) + X[:, None, :3, 3]
+    tree = cKDTree(scene_xyz.detach().to("cpu", torch.float64).numpy())
+    d, _ = tree.query(p.reshape(-1, 3).numpy())
+    return torch.as_tensor(d, dtype=torch.float64).reshape(X.shape[0], -1).amin(1)
+
+
 def rank(
-    X: Tensor, s_omega: Tensor, s_v: Tensor, t_end: float, k: int, config: SamplerConfig
+    X: Tensor,
+    s_omega: Tensor,
+    s_v: Tensor,
+    t_end: float,
+    k: int,
+    config: SamplerConfig,
+    gaps: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
     """Rank samples by cluster density (see the module docstring) and keep ``k``.
 
@@ -277,7 +306,9 @@ def rank(
         X: ``[P, 4, 4]`` samples (float64); s_omega, s_v: ``[P, 3]`` their last scores.
         t_end: the time of the last score.
         k: candidates to return (<= P).
-        config: cluster tolerances.
+        config: cluster tolerances and :attr:`SamplerConfig.max_contact_gap`.
+        gaps: optional ``[P]`` :func:`contact_gaps` [m]; samples beyond the gap limit rank after
+            every sample within it (their score minus 2).
 
     Returns:
         ``(index [k] into X, scores [k] non-increasing, info)``; info has ``distinct`` (modes
@@ -290,17 +321,24 @@ def rank(
     frac = close.sum(1).to(torch.float64) / P
     r = math.sqrt(t_end) * torch.sqrt((s_omega**2).sum(-1) + (0.01**2) * (s_v**2).sum(-1))
     score = frac + 1e-3 / (1 + r)
+    if gaps is not None and config.max_contact_gap > 0:
+        score = score - 2.0 * (gaps.to(score) > config.max_contact_gap).to(score)
     order = torch.argsort(score, descending=True, stable=True).tolist()
     taken: list[int] = []
     skipped: list[int] = []
     for i in order:
         (skipped if any(bool(close[i, j]) for j in taken) else taken).append(i)
     distinct = len(taken)
-    idx = (taken + skipped)[:k]
-    out = torch.tensor(
-        [float(score[i]) - (1.0 if n >= distinct else 0.0) for n, i in enumerate(idx)]
-    )
-    return torch.tensor(idx), out, {"distinct": distinct, "density": float(frac[idx[0]])}
+    cand = taken + skipped
+    value = [float(score[i]) - (1.0 if n >= distinct else 0.0) for n, i in enumerate(cand)]
+    # stable sort: without far samples this keeps taken-then-skipped; far ones go below both
+    keep = sorted(range(len(cand)), key=lambda n: -value[n])[:k]
+    idx = [cand[n] for n in keep]
+    out = torch.tensor([value[n] for n in keep])
+    info = {"distinct": distinct, "density": float(frac[idx[0]])}
+    if gaps is not None:
+        info["within_contact_gap"] = int((gaps <= config.max_contact_gap).sum())
+    return torch.tensor(idx), out, info
 
 
 def sample_poses(
@@ -333,7 +371,8 @@ def sample_poses(
     t1 = time.perf_counter()
     X0 = initial_poses(scene.xyz, P, config.init_margin, gen)
     X, s_w, s_v = langevin(model, enc, genc, X0, config, kernel, gen)
-    idx, scores, info = rank(X, s_w, s_v, config.t_end, int(k), config)
+    gaps = contact_gaps(X, scene.xyz, grasp.xyz) if config.max_contact_gap > 0 else None
+    idx, scores, info = rank(X, s_w, s_v, config.t_end, int(k), config, gaps)
     t2 = time.perf_counter()
     info.update(
         num_particles=P,

@@ -18,6 +18,7 @@ from manip_system.learning.sampler import (
     SamplerConfig,
     accuracy,
     compare_samplers,
+    contact_gaps,
     langevin,
     rank,
     sample_poses,
@@ -144,6 +145,24 @@ def test_rank_orders_by_density_and_one_per_mode() -> None:
     assert int(idx[0]) == 3
     with pytest.raises(ValueError, match="k must be in"):
         rank(X, s, s, 0.01, 11, SamplerConfig())
+    # samples off the scene (contact gap above the limit) rank after every sample within it,
+    # even the densest cluster; scores stay non-increasing
+    gaps = torch.full((10,), 0.02, dtype=torch.float64)
+    gaps[3:9] = 0.5  # the 6-cluster floats off the scene
+    idx, scores, info = rank(X, s, s, 0.01, 10, SamplerConfig(), gaps)
+    assert set(idx[:4].tolist()) == {0, 1, 2, 9} and set(idx[4:].tolist()) == set(range(3, 9))
+    assert bool((scores[:-1] >= scores[1:]).all()) and bool((scores[4:] < -1).all())
+    assert info["within_contact_gap"] == 4
+
+
+def test_contact_gaps() -> None:
+    scene = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], dtype=torch.float64)
+    grasp = torch.tensor([[0.0, 0.0, 0.1], [0.0, 0.0, 0.3]], dtype=torch.float64)
+    X = torch.eye(4, dtype=torch.float64).repeat(3, 1, 1)
+    X[1, :3, 3] = torch.tensor([1.0, 0.0, 0.5], dtype=torch.float64)
+    X[2, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))  # flip z
+    X[2, :3, 3] = torch.tensor([0.0, 0.0, 0.12], dtype=torch.float64)
+    assert contact_gaps(X, scene, grasp).tolist() == pytest.approx([0.1, 0.6, 0.02])
 
 
 def test_sampler_config_validation() -> None:
@@ -155,6 +174,9 @@ def test_sampler_config_validation() -> None:
         SamplerConfig(stages=())
     with pytest.raises(ValueError, match="SamplerConfig.cluster_translation"):
         SamplerConfig(cluster_translation=-0.01)
+    with pytest.raises(ValueError, match="SamplerConfig.max_contact_gap"):
+        SamplerConfig(max_contact_gap=-0.01)
+    assert SamplerConfig(max_contact_gap=0.0).max_contact_gap == 0.0  # 0 disables
     assert FAST.num_evaluations == 49 and FAST.t_end == 0.01 and FAST == SamplerConfig()
     with pytest.raises(ValueError, match="SamplerConfig.method"):
         SamplerConfig(method="euler")
