@@ -309,6 +309,7 @@ def run_learned_episode(
     meshcat: Any = None,
     record: str | Path | None = None,
     num_candidates: int = 10,
+    threads: int = 1,
 ) -> dict[str, Any]:
     """One complete episode with the shipped (or given) pick and place checkpoints.
 
@@ -319,11 +320,16 @@ def run_learned_episode(
             ``models/checkpoints``).
         meshcat: a Meshcat instance to draw in; record: write a standalone HTML recording there.
         num_candidates: K candidates per proposal.
+        threads: torch CPU threads for the proposer (one is fastest on a busy 2-core machine).
 
     Raises:
         FileNotFoundError: a checkpoint is missing (the message says how to train it).
     """
+    import torch
+
     from manip_system.learning.pose_model import PoseModel
+
+    torch.set_num_threads(threads)
     from manip_system.sim.tasks import sample_task_scenario
 
     folder = Path(checkpoints) if checkpoints is not None else CHECKPOINTS
