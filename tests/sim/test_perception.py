@@ -35,9 +35,7 @@ def _distances_to_instances(station, context, xyz, instances, threshold=0.05):
         try:
             results = query.ComputeSignedDistanceToPoint(p, threshold)
         except RuntimeError:
-            # Drake cannot measure points against the iiwa's wrist meshes; such a point lies within
-            # ``threshold`` of the wrist, so it counts as touching the robot.
-            best[k] = 0.0 if int(station.robot.iiwa) in wanted else best[k]
+            # Drake cannot measure points near the iiwa's wrist meshes; they do not count as on an object.
             continue
         for d in results:
             body = plant.GetBodyFromFrameId(inspector.GetFrameId(d.id_G))
@@ -70,10 +68,21 @@ def test_cloud_covers_every_object_surface(observed) -> None:
 
 
 def test_cloud_has_no_robot_points(observed) -> None:
+    from manip_system.planning.collision import CollisionModel
+
     station, context, cloud = observed
-    robot = [station.robot.iiwa, station.robot.wsg]
-    dist = _distances_to_instances(station, context, cloud.xyz, robot, threshold=0.02)
-    assert np.all(dist > 0.01), f"{(dist <= 0.01).sum()} points within 1 cm of the robot"
+    # The planner's sphere model of the arm and gripper (it bounds every link, wrist meshes included,
+    # which Drake's point-distance query cannot measure).
+    model = CollisionModel(
+        station.diagram, station.plant, station.scene_graph, iiwa=station.robot.iiwa, wsg=station.robot.wsg
+    )
+    near = model.robot_points_mask(cloud.xyz, np.asarray(station.scenario.q0), pad=0.01)
+    assert not near.any(), f"{near.sum()} points within 1 cm of the robot's bounding spheres"
+    # The check itself sees robot points: the WSG body's origin (inside its palm) is flagged.
+    from manip_system.core.frames import X_GB
+
+    probe = (model.X_WG(np.asarray(station.scenario.q0)) @ X_GB)[:3, 3]
+    assert model.robot_points_mask(probe[None], np.asarray(station.scenario.q0), pad=0.01).all()
     # The robot is in view of the cameras, so the removal is doing real work.
     assert any(
         np.isin(
