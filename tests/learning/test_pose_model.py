@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _tiny import TINY
 
 from manip_system.core.config import to_dict
 from manip_system.core.types import PointCloud as CorePointCloud
@@ -19,19 +20,11 @@ from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.pose_model import PoseModel
 from manip_system.learning.sampler import AnalyticScore, SamplerConfig, accuracy
 from manip_system.learning.schedules import SamplerStage
-from manip_system.learning.score_model import ScoreModel, ScoreModelConfig
+from manip_system.learning.score_model import ScoreModel
 from manip_system.learning.train import TrainConfig, train
 
 torch.set_num_threads(1)
 
-TINY = ScoreModelConfig(
-    channels=4,
-    descriptor_channels=4,
-    grasp_channels=4,
-    head_channels=4,
-    scale_points=(48, 16, 8),
-    grasp_points=8,
-)
 QUICK = SamplerConfig(stages=(SamplerStage(1.0, 0.01, 8),), final_steps=2, num_particles=12)
 
 

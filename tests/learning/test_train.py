@@ -7,25 +7,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _tiny import TINY
 
 from manip_system.core.config import to_dict
 from manip_system.learning.checkpoint import load_checkpoint, save_checkpoint, strip_checkpoint
 from manip_system.learning.dataset import dataset_fingerprint, synthetic_demo
 from manip_system.learning.diffusion import DiffusionConfig
 from manip_system.learning.schedules import TrainTimeConfig
-from manip_system.learning.score_model import ScoreModelConfig
 from manip_system.learning.train import TrainConfig, config_from_dict, train
 
 torch.set_num_threads(1)
 
-TINY = ScoreModelConfig(
-    channels=4,
-    descriptor_channels=4,
-    grasp_channels=4,
-    head_channels=4,
-    scale_points=(48, 16, 8),
-    grasp_points=8,
-)
 
 
 @pytest.fixture(scope="module")
