@@ -98,14 +98,6 @@ class StationRunner:
         return to_matrix(plant.EvalBodyPoseInWorld(self.plant_context, body))
 
     # -------------------------------------------------------------- commands
-    def follow(self, trajectory: Trajectory, *, t_start: float | None = None) -> float:
-        """Command a joint trajectory whose time starts at 0, shifted to start now; returns its end time."""
-        t0 = self.time if t_start is None else t_start
-        shifted = _shift(trajectory, t0 - trajectory.start_time())
-        self._iiwa_traj = shifted
-        self._iiwa_src.UpdateTrajectory(shifted)
-        return shifted.end_time()
-
     def move_through(self, waypoints: Sequence[np.ndarray], *, speed: float = 0.3, min_duration: float = 0.5) -> float:
         """Move through joint waypoints with a C2 cubic, each segment timed to use at most ``speed``
         of the velocity limits (with a 1.5x margin for the cubic's peak); returns the end time."""
@@ -157,25 +149,9 @@ class StationRunner:
             self._wsg_src.UpdateTrajectory(wtraj)
         return float(ts[-1])
 
-    def set_gripper(self, width: float, duration: float = 0.5) -> float:
-        """Move the finger separation command linearly to ``width`` over ``duration``; returns end time."""
-        t = self.time
-        w0 = float(np.asarray(self._wsg_traj.value(t)).ravel()[0])
-        traj = PiecewisePolynomial.FirstOrderHold([t, t + duration], np.array([[w0, width]]))
-        self._wsg_traj = traj
-        self._wsg_src.UpdateTrajectory(traj)
-        return t + duration
-
     def advance_to(self, t: float) -> None:
         self.simulator.AdvanceTo(t)
 
     def advance(self, seconds: float) -> None:
         self.simulator.AdvanceTo(self.time + seconds)
 
-
-def _shift(trajectory: Trajectory, dt: float) -> Trajectory:
-    if isinstance(trajectory, PiecewisePolynomial):
-        shifted = trajectory.Clone()
-        shifted.shiftRight(dt)
-        return shifted
-    raise TypeError(f"cannot shift a {type(trajectory).__name__}; give a PiecewisePolynomial")

@@ -17,7 +17,7 @@ Cameras render only when an image or cloud output is evaluated.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -99,7 +99,6 @@ class Station:
     scenario: Scenario
     meshcat: Meshcat | None = None
     visualizer: Any = None
-    extras: dict[str, Any] = field(default_factory=dict)
 
     def port_names(self) -> tuple[list[str], list[str]]:
         """Names of the exported (input, output) ports."""
