@@ -103,6 +103,13 @@ class SamplerConfig:
             no closer than this to the scene cloud [m] (0 disables): every demonstrated pose has
             its gripper or held object within 1-3.5 cm of the scene, while lost samples float
             tens of cm away.
+        reference: the point of G about which steps are taken and preconditioned: "contact"
+            (per particle, the contact-weighted centroid of the grasp cloud at the particle's
+            pose, :func:`contact_centroids`, where training draws its reference points) or
+            "origin" (G's origin).
+        contact_radius: radius of the contact weighting [m] (as training's
+            :attr:`~manip_system.learning.diffusion.DiffusionConfig.contact_radius`).
+        reference_points: at most this many grasp points (a regular stride) weigh the centroids.
     """
 
     stages: tuple[SamplerStage, ...] = field(default_factory=_fast_stages)
@@ -118,6 +125,9 @@ class SamplerConfig:
     cluster_translation: float = 0.01
     cluster_rotation_deg: float = 5.0
     max_contact_gap: float = 0.06
+    reference: Literal["contact", "origin"] = "contact"
+    contact_radius: float = 0.03
+    reference_points: int = 64
 
     def __post_init__(self) -> None:
         if len(self.stages) == 0 or not all(isinstance(s, SamplerStage) for s in self.stages):
@@ -145,7 +155,14 @@ class SamplerConfig:
             zero_ok = ("noise_scale", "init_margin", "max_contact_gap")
             if not ok or v < 0 or (v == 0 and name not in zero_ok):
                 raise ValueError(f"SamplerConfig.{name} must be a finite number > 0, got {v!r}")
-        for name, lo in (("final_steps", 0), ("num_particles", 1)):
+        if self.reference not in ("contact", "origin"):
+            raise ValueError(
+                f"SamplerConfig.reference must be 'contact' or 'origin', got {self.reference!r}"
+            )
+        r = self.contact_radius
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
+            raise ValueError(f"SamplerConfig.contact_radius must be a finite number > 0, got {r!r}")
+        for name, lo in (("final_steps", 0), ("num_particles", 1), ("reference_points", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"SamplerConfig.{name} must be an integer >= {lo}, got {v!r}")
@@ -197,6 +214,47 @@ def _clip(x: Tensor, limit: Tensor | float) -> Tensor:
     return x * torch.clamp(lim / norm.clamp_min(1e-30), max=1.0)
 
 
+def _thin(xyz: Tensor, max_points: int) -> Tensor:
+    g = xyz.detach().to("cpu", torch.float64)
+    return g[:: max(1, math.ceil(g.shape[0] / max_points))]
+
+
+def contact_centroids(X: Tensor, tree: object, grasp_xyz: Tensor, radius: float) -> Tensor:
+    """``[P, 3]`` contact-weighted centroid (in G) of the grasp cloud placed at each pose.
+
+    Each grasp point weighs the number of scene points within ``radius`` of it, as training draws
+    its reference points (:func:`~manip_system.learning.diffusion.sample_reference_points`); a
+    pose touching nothing weighs its points by ``exp(−((d − d_min)/radius)²)``, d the distance
+    to the scene, so its centroid sits on the side nearest the scene.
+
+    Args:
+        X: ``[P, 4, 4]`` poses X_WG (float64).
+        tree: a ``scipy.spatial.cKDTree`` of the scene cloud in W.
+        grasp_xyz: ``[M, 3]`` grasp points in G (float64, CPU).
+        radius: contact radius [m].
+    """
+    P, M = X.shape[0], grasp_xyz.shape[0]
+    p = (torch.einsum("pij,mj->pmi", X[:, :3, :3], grasp_xyz) + X[:, None, :3, 3]).reshape(-1, 3)
+    pts = p.numpy()
+    w = torch.as_tensor(
+        tree.query_ball_point(pts, r=radius, return_length=True), dtype=torch.float64
+    ).reshape(P, M)
+    empty = w.sum(1) == 0
+    if bool(empty.any()):
+        rows = torch.nonzero(empty).flatten()
+        d, _ = tree.query(p.reshape(P, M, 3)[rows].reshape(-1, 3).numpy())
+        d = torch.as_tensor(d, dtype=torch.float64).reshape(len(rows), M)
+        w[rows] = torch.exp(-(((d - d.amin(1, keepdim=True)) / radius) ** 2))
+    return (w @ grasp_xyz) / w.sum(1, keepdim=True)
+
+
+def _about(x_c: Tensor) -> Tensor:
+    """``[P, 4, 4]`` translations by ``x_c [P, 3]``."""
+    T = torch.eye(4, dtype=x_c.dtype).repeat(x_c.shape[0], 1, 1)
+    T[:, :3, 3] = x_c
+    return T
+
+
 @torch.no_grad()
 def langevin(
     model: ScoreFunction,
@@ -206,24 +264,46 @@ def langevin(
     config: SamplerConfig,
     kernel: KernelConfig,
     generator: torch.Generator,
+    *,
+    scene_xyz: Tensor | None = None,
+    grasp_xyz: Tensor | None = None,
+    trajectory: list[Tensor] | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Run the annealed Langevin schedule from poses ``X [P, 4, 4]`` (float64, CPU).
+
+    Every step is taken about a reference point x_c of G, ``X ← X·T(x_c)·exp(η)·T(x_c)⁻¹``, with
+    ``η = (a_ω s_ω^c + noise, a_v s_v + noise)`` and ``s_ω^c = s_ω − x_c × s_v`` the rotational
+    score about x_c. The kernel variances (2ε, σ²) that precondition the step are those of the
+    training kernel about its reference point; taken about G's origin instead, a place pose whose
+    contacts lie 15 cm below G has its rotation pushed by ``2ε · x_c × s_v``, which measured
+    larger than the rotational score itself and stopped the rotation from converging.
 
     Args:
         model: the score model (or a stand-in with the same ``score``).
         encoding: ``model.encode_scene`` of the scene (reused for every step).
         grasp: ``model.encode_grasp`` of the grasp cloud (reused for every step).
         X: initial poses; not modified.
-        config: the schedule.
+        config: the schedule and :attr:`SamplerConfig.reference`.
         kernel: the training kernel (ε(t), σ(t)).
         generator: CPU generator for the Langevin noise.
+        scene_xyz: ``[N, 3]`` scene cloud in W; with ``grasp_xyz`` (``[M, 3]`` in G) it gives the
+            contact reference points. Without them, or with ``reference="origin"``, x_c = 0.
+        trajectory: if given, the poses ``[P, 4, 4]`` before the first and after every step are
+            appended to it (for inspecting the denoising paths).
 
     Returns:
-        ``(X [P, 4, 4] float64, s_omega [P, 3], s_v [P, 3])``: final poses and the last score.
+        ``(X [P, 4, 4] float64, s_omega [P, 3], s_v [P, 3])``: final poses and the last score
+        (``s_omega`` about the last reference point).
     """
     X = X.to(torch.float64).clone()
     P = X.shape[0]
     dev, dt = model.device, model.dtype
+    tree = g_ref = None
+    if config.reference == "contact" and scene_xyz is not None and grasp_xyz is not None:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(scene_xyz.detach().to("cpu", torch.float64).numpy())
+        g_ref = _thin(grasp_xyz, config.reference_points)
 
     def var(t: float) -> tuple[float, float]:
         """Kernel variances at t: rotation 2ε(t) [rad²], translation σ(t)² [m²]."""
@@ -233,11 +313,14 @@ def langevin(
     def step(
         t: float, a_w: float, a_v: float, drift: float, noise_var: float
     ) -> tuple[Tensor, Tensor]:
-        """X ← X·exp(drift·a·s + √(noise_var·a)·z) per component, a = (a_w, a_v)."""
+        """X ← X·T·exp(drift·a·s + √(noise_var·a)·z)·T⁻¹ per component, a = (a_w, a_v)."""
         nonlocal X
         tt = torch.full((P,), t, dtype=torch.float64)
         s_w, s_v = model.score(X.to(dev, dt), tt.to(dev, dt), encoding, grasp)
         s_w, s_v = s_w.detach().to("cpu", torch.float64), s_v.detach().to("cpu", torch.float64)
+        if tree is not None:
+            x_c = contact_centroids(X, tree, g_ref, config.contact_radius)
+            s_w = s_w - torch.linalg.cross(x_c, s_v, dim=-1)
         sig = math.sqrt(var(t)[1])
         xi_w = _clip(drift * a_w * s_w, config.max_rotation_step)
         xi_v = _clip(drift * a_v * s_v, config.max_translation_steps * sig)
@@ -245,8 +328,17 @@ def langevin(
             z = torch.randn(P, 6, generator=generator, dtype=torch.float64)
             xi_w = xi_w + math.sqrt(noise_var * a_w) * z[:, :3]
             xi_v = xi_v + math.sqrt(noise_var * a_v) * z[:, 3:]
-        X = X @ se3.se3_exp(torch.cat((xi_w, xi_v), dim=-1))
+        dX = se3.se3_exp(torch.cat((xi_w, xi_v), dim=-1))
+        if tree is not None:
+            T = _about(x_c)
+            dX = T @ dX @ se3.inverse(T)
+        X = X @ dX
+        if trajectory is not None:
+            trajectory.append(X.clone())
         return s_w, s_v
+
+    if trajectory is not None:
+        trajectory.append(X.clone())
 
     s_w = s_v = torch.zeros(P, 3, dtype=torch.float64)
     n2 = config.noise_scale**2
@@ -283,8 +375,7 @@ def contact_gaps(X: Tensor, scene_xyz: Tensor, grasp_xyz: Tensor, max_points: in
     most ``max_points`` by a regular stride)."""
     from scipy.spatial import cKDTree
 
-    g = grasp_xyz.detach().to("cpu", torch.float64)
-    g = g[:: max(1, math.ceil(g.shape[0] / max_points))]
+    g = _thin(grasp_xyz, max_points)
     p = torch.einsum("pij,mj->pmi", X[:, :3, :3], g) + X[:, None, :3, 3]
     tree = cKDTree(scene_xyz.detach().to("cpu", torch.float64).numpy())
     d, _ = tree.query(p.reshape(-1, 3).numpy())
@@ -349,6 +440,8 @@ def sample_poses(
     config: SamplerConfig,
     kernel: KernelConfig,
     seed: int,
+    *,
+    trajectory: list[Tensor] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Encode once, sample ``max(k, num_particles)`` poses, rank, and return the best ``k``.
 
@@ -358,6 +451,8 @@ def sample_poses(
         k: candidates to return.
         config: the sampler; kernel: the training kernel.
         seed: seeds the initial poses and the Langevin noise.
+        trajectory: if given, receives the poses of all particles before and after every step
+            (:func:`langevin`); ``info["index"]`` says which particles were returned.
 
     Returns:
         ``(X_WG [k, 4, 4] float64 numpy, scores [k] best first, info)`` with timings.
@@ -370,7 +465,18 @@ def sample_poses(
         genc = model.encode_grasp(grasp.to(model.device, model.dtype))
     t1 = time.perf_counter()
     X0 = initial_poses(scene.xyz, P, config.init_margin, gen)
-    X, s_w, s_v = langevin(model, enc, genc, X0, config, kernel, gen)
+    X, s_w, s_v = langevin(
+        model,
+        enc,
+        genc,
+        X0,
+        config,
+        kernel,
+        gen,
+        scene_xyz=scene.xyz,
+        grasp_xyz=grasp.xyz,
+        trajectory=trajectory,
+    )
     gaps = contact_gaps(X, scene.xyz, grasp.xyz) if config.max_contact_gap > 0 else None
     idx, scores, info = rank(X, s_w, s_v, config.t_end, int(k), config, gaps)
     t2 = time.perf_counter()
@@ -380,6 +486,7 @@ def sample_poses(
         encode_seconds=t1 - t0,
         sample_seconds=t2 - t1,
         seconds=t2 - t0,
+        index=idx.tolist(),
     )
     return X[idx].numpy(), scores.numpy(), info
 

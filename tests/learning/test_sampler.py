@@ -180,3 +180,98 @@ def test_sampler_config_validation() -> None:
     assert FAST.num_evaluations == 49 and FAST.t_end == 0.01 and FAST == SamplerConfig()
     with pytest.raises(ValueError, match="SamplerConfig.method"):
         SamplerConfig(method="euler")
+
+
+class _KernelAbout:
+    """Exact score of the training kernel about one reference point x_ref of G (a single mode X0):
+    the target that the sampler's preconditioning must match."""
+
+    dtype = torch.float64
+    device = torch.device("cpu")
+
+    def __init__(self, X0: torch.Tensor, x_ref: torch.Tensor) -> None:
+        self.X0, self.x_ref = X0, x_ref
+
+    def encode_scene(self, scene: PointCloud) -> None:
+        return None
+
+    def encode_grasp(self, grasp: PointCloud) -> None:
+        return None
+
+    def score(self, X, t, encoding, grasp):
+        from manip_system.learning.diffusion import kernel_score
+
+        dX = se3.inverse(self.X0) @ X
+        dR = dX[:, :3, :3]
+        x_ref = self.x_ref.expand(X.shape[0], 3)
+        dx = dX[:, :3, 3] - x_ref + (dR @ x_ref[..., None])[..., 0]
+        return kernel_score(dR, dx, x_ref, torch.as_tensor(t).expand(X.shape[0]), KERNEL)
+
+
+def test_steps_about_the_contact_point_converge_where_origin_steps_stall() -> None:
+    # A place-like pose: the contact (x_ref) lies 15 cm below G's origin, as for a held bottle.
+    g = torch.Generator().manual_seed(3)
+    X0 = se3.make_pose(
+        se3.random_rotation(1, generator=g, dtype=torch.float64)[0],
+        torch.tensor([0.4, 0.1, 0.3], dtype=torch.float64),
+    )
+    x_ref = torch.tensor([0.0, 0.0, 0.15], dtype=torch.float64)
+    contact = x_ref + 0.004 * torch.randn(40, 3, generator=g, dtype=torch.float64)
+    far = torch.tensor([0.0, 0.0, 0.0]) + 0.01 * torch.randn(
+        40, 3, generator=g, dtype=torch.float64
+    )
+    grasp_xyz = torch.cat([contact, far])
+    scene_xyz = se3.apply(X0, x_ref + 0.01 * torch.randn(60, 3, generator=g, dtype=torch.float64))
+    model = _KernelAbout(X0, x_ref)
+    start = X0 @ se3.se3_exp(
+        torch.cat(
+            [
+                0.3 * torch.randn(24, 3, generator=g, dtype=torch.float64),
+                0.01 * torch.randn(24, 3, generator=g, dtype=torch.float64),
+            ],
+            -1,
+        )
+    )
+    errors = {}
+    for reference in ("contact", "origin"):
+        cfg = SamplerConfig(
+            stages=(SamplerStage(t_start=0.05, t_end=0.002, n_steps=30),),
+            final_steps=20,
+            reference=reference,
+        )
+        X, _, _ = langevin(
+            model,
+            None,
+            None,
+            start,
+            cfg,
+            KERNEL,
+            torch.Generator().manual_seed(0),
+            scene_xyz=scene_xyz,
+            grasp_xyz=grasp_xyz,
+        )
+        R_rel = X0[:3, :3].T @ X[:, :3, :3]
+        angle = torch.arccos(((R_rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1))
+        errors[reference] = float(torch.rad2deg(angle).median())
+    # The kernel at t_end = 0.002 has ~6.4 degrees per-axis spread; noise-free steps remove it.
+    assert errors["contact"] < 4.0, errors
+    assert errors["origin"] > 2 * errors["contact"], errors
+
+
+def test_contact_centroids_weigh_grasp_points_by_scene_contacts() -> None:
+    from scipy.spatial import cKDTree
+
+    from manip_system.learning.sampler import contact_centroids
+
+    grasp = torch.tensor([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]], dtype=torch.float64)
+    scene = torch.tensor(
+        [[0.1, 0.0, 0.01], [0.1, 0.01, 0.0], [0.2, 0.0, 0.01]], dtype=torch.float64
+    )
+    X = torch.eye(4, dtype=torch.float64)[None].repeat(2, 1, 1)
+    X[1, :3, 3] = torch.tensor([0.0, 0.0, 1.0])  # far from every scene point
+    c = contact_centroids(X, cKDTree(scene.numpy()), grasp, radius=0.02)
+    # pose 0: point 1 touches 2 scene points, point 2 touches 1 -> (2·0.1 + 1·0.2) / 3
+    assert torch.allclose(c[0], torch.tensor([0.4 / 3, 0.0, 0.0], dtype=torch.float64), atol=1e-12)
+    # pose 1 touches nothing: weights fall off from the nearest point (all three equally far in z
+    # but points 1 and 2 are nearer the scene's x) and stay on the grasp segment
+    assert 0.1 <= float(c[1, 0]) <= 0.2 and abs(float(c[1, 1])) < 1e-12
