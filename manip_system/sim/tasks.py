@@ -3,13 +3,15 @@
 ``sample_task_scenario(task, seed, split)`` turns a task's base scenario (``diagrams/TASK.yaml``) into
 one episode's scenario: object instances drawn from their family's seen or unseen parameter range,
 object and target poses drawn from the split's ranges, and clutter distractors. The same seed gives
-the same scenario.
+the same scenario. A raised or tilted support stands on a pedestal, static boxes welded to the world
+that reach from the table top to the support's underside; ``object_file`` replaces the task's
+grasped object with a model file (SDF, URDF, OBJ, ...).
 
 Splits (as in the paper's Table 1):
 - ``default``: the demonstration distribution;
 - ``unseen_instances``: object parameters from the families' unseen ranges;
 - ``unseen_poses``: object and target poses outside the demonstration ranges, including raised
-  and tilted supports;
+  and tilted supports, each carried by a pedestal (see :func:`pedestal_geometry`);
 - ``unseen_clutter``: distractors of kinds absent from the demonstrations;
 - ``all_combined``: all three at once.
 """
@@ -17,6 +19,8 @@ Splits (as in the paper's Table 1):
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,6 +40,21 @@ INSPECTION_POINT = (0.45, 0.0, 0.45)
 #: Distractor kinds in demonstrations, and the kinds only the unseen-clutter split uses.
 SEEN_CLUTTER = ("box", "can")
 UNSEEN_CLUTTER = ("sphere",)
+#: Colour of the pedestals under raised or tilted supports (slate blue; the table is (0.62, 0.52, 0.42)).
+PEDESTAL_RGBA = (0.30, 0.36, 0.52, 1.0)
+#: A tilted support is raised, where needed, so that its underside's lowest corner is this far above
+#: the table [m]: it then rests on its pedestal, never partly inside the table.
+MIN_SUPPORT_CLEARANCE = 0.01
+#: How far the pedestal's cap and column stay inside the edges of the support's underside [m].
+PEDESTAL_CAP_INSET, PEDESTAL_COLUMN_INSET = 0.008, 0.015
+#: How deep the column's top reaches into the cap [m] (the boxes overlap, so there is no gap).
+PEDESTAL_OVERLAP = 0.003
+#: Below this height [m], a support that is not tilted stands on the table itself.
+RAISED_THRESHOLD = 0.001
+#: Tilts below this [rad] count as level (the column alone carries the support).
+TILT_THRESHOLD = 1e-4
+#: Gap between a model-file object's lowest point and the table when it is placed [m].
+FILE_OBJECT_DROP = 0.001
 
 
 @dataclass(frozen=True)
@@ -104,6 +123,229 @@ def _clearance_ok(p: np.ndarray, others: list[np.ndarray], min_distance: float) 
     return all(np.linalg.norm(p[:2] - q[:2]) >= min_distance for q in others)
 
 
+# -- pedestals under raised and tilted supports ----------------------------------------------------
+def support_half_extents(spec: ObjectSpec, scenario: Scenario) -> tuple[float, float]:
+    """Half sizes (x, y) [m] of a support's underside: a rectangle centred on its object frame's
+    origin, in O's xy plane (the hanger's base and the tray's plate both have O at the centre of
+    their bottom face).
+
+    Raises:
+        ValueError: ``spec`` is not a hanger or a tray.
+    """
+    from manip_system.sim.objects import Hanger, Tray
+    from manip_system.sim.station import make_object
+
+    obj = make_object(spec, scenario)
+    if isinstance(obj, Hanger):
+        return obj.base_length / 2, obj.base_width / 2
+    if isinstance(obj, Tray):
+        return obj.length / 2, obj.width / 2
+    raise ValueError(f"object {spec.name!r} ({spec.family}) is not a support (hanger or tray)")
+
+
+def _corners(half_xy: tuple[float, float], inset: float = 0.0) -> np.ndarray:
+    """``[4, 3]`` corners (z = 0) of a rectangle of half sizes ``half_xy`` shrunk by ``inset``."""
+    hx, hy = half_xy[0] - inset, half_xy[1] - inset
+    return np.array([[sx * hx, sy * hy, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+
+
+def _tilt(R_WO: np.ndarray) -> float:
+    """Angle [rad] between a frame's +z and the world's +z."""
+    return float(np.arccos(np.clip(R_WO[2, 2], -1.0, 1.0)))
+
+
+def lift_above_table(pose: Pose, half_xy: tuple[float, float], table_top: float) -> Pose:
+    """``pose`` of a support, raised if it is tilted and its underside's lowest corner lies less than
+    :data:`MIN_SUPPORT_CLEARANCE` above the table (unchanged otherwise)."""
+    X = pose.matrix()
+    if _tilt(X[:3, :3]) < TILT_THRESHOLD:
+        return pose
+    lowest = float(np.min(_corners(half_xy) @ X[:3, :3].T[:, 2] + X[2, 3]))
+    lift = table_top + MIN_SUPPORT_CLEARANCE - lowest
+    if lift <= 0:
+        return pose
+    return Pose((pose.xyz[0], pose.xyz[1], pose.xyz[2] + lift), pose.rpy)
+
+
+@dataclass(frozen=True)
+class PedestalGeometry:
+    """The static boxes that carry a raised or tilted support.
+
+    A column stands on the table, upright and turned with the support's heading; under a tilted
+    support a cap with the support's orientation lies on top of it, the cap's top face on the
+    support's underside and the column's top :data:`PEDESTAL_OVERLAP` inside the cap. Under a level
+    support the column alone reaches the underside.
+
+    Attributes:
+        X_W_column: ``[4, 4]`` pose of the centre of the column's bottom face (+z up).
+        column_size: the column's (x, y, z) sizes [m].
+        X_W_cap: ``[4, 4]`` pose of the centre of the cap's bottom face, axes of the support's O;
+            None under a level support.
+        cap_size: the cap's (x, y, z) sizes [m], or None.
+    """
+
+    X_W_column: np.ndarray
+    column_size: tuple[float, float, float]
+    X_W_cap: np.ndarray | None = None
+    cap_size: tuple[float, float, float] | None = None
+
+
+def pedestal_geometry(
+    X_WO: np.ndarray, half_xy: tuple[float, float], table_top: float = 0.0
+) -> PedestalGeometry | None:
+    """The pedestal under a support whose underside is the rectangle ``half_xy`` in the xy plane of
+    its frame O, or None when the support stands on the table (level and no higher than
+    :data:`RAISED_THRESHOLD`).
+
+    Args:
+        X_WO: ``[4, 4]`` pose of the support's frame O in W.
+        half_xy: half sizes (x, y) of the underside [m].
+        table_top: height of the table's top face [m].
+
+    Raises:
+        ValueError: the underside is (partly) below the table top, or too small for the insets.
+    """
+    X_WO = np.asarray(X_WO, dtype=float)
+    R, p = X_WO[:3, :3], X_WO[:3, 3]
+    if min(half_xy) <= PEDESTAL_COLUMN_INSET + 0.005:
+        raise ValueError(f"support underside {half_xy} m is too small for a pedestal")
+    tilted = _tilt(R) >= TILT_THRESHOLD
+    lowest = float(np.min((_corners(half_xy) @ R.T)[:, 2] + p[2])) - table_top
+    if lowest < -1e-9:
+        raise ValueError(f"support's underside reaches {-lowest * 1000:.1f} mm into the table")
+    if not tilted and lowest <= RAISED_THRESHOLD:
+        return None
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    X_W_column = np.eye(4)
+    X_W_column[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    X_W_column[:3, 3] = (p[0], p[1], table_top)
+    col_xy = 2 * (half_xy[0] - PEDESTAL_COLUMN_INSET), 2 * (half_xy[1] - PEDESTAL_COLUMN_INSET)
+    if not tilted:
+        return PedestalGeometry(X_W_column, (*col_xy, p[2] - table_top))
+    # Column top corners, in W at the table's height; the underside plane over them.
+    n = R[:, 2]
+    top = _corners(half_xy, PEDESTAL_COLUMN_INSET) @ X_W_column[:3, :3].T + X_W_column[:3, 3]
+    under_z = p[2] - ((top[:, 0] - p[0]) * n[0] + (top[:, 1] - p[1]) * n[1]) / n[2]
+    height = float(under_z.min() - PEDESTAL_OVERLAP - table_top)
+    if height <= 0:
+        raise ValueError(f"support's underside is {lowest * 1000:.1f} mm above the table: no room for a column")
+    top[:, 2] = table_top + height
+    thickness = float(np.max(-(top - p) @ n) + PEDESTAL_OVERLAP)
+    X_W_cap = X_WO.copy()
+    X_W_cap[:3, 3] = p - thickness * n
+    cap_xy = 2 * (half_xy[0] - PEDESTAL_CAP_INSET), 2 * (half_xy[1] - PEDESTAL_CAP_INSET)
+    return PedestalGeometry(X_W_column, (*col_xy, height), X_W_cap, (*cap_xy, thickness))
+
+
+def pedestal_specs(support: str, geometry: PedestalGeometry) -> list[ObjectSpec]:
+    """The scenario objects of ``geometry``: boxes welded to the world, named ``SUPPORT_pedestal``
+    (the column) and ``SUPPORT_pedestal_cap``, coloured :data:`PEDESTAL_RGBA`.
+
+    Their object frames are the boxes' bottom-face centres (a clutter box's frame), so they are
+    posed at ``X_W_column`` and ``X_W_cap``. The planner's collision model treats them as fixtures
+    (every welded non-robot body is one) and the cameras see them.
+    """
+    out = []
+    boxes = [("pedestal", geometry.X_W_column, geometry.column_size)]
+    if geometry.X_W_cap is not None:
+        boxes.append(("pedestal_cap", geometry.X_W_cap, geometry.cap_size))
+    for suffix, X, size in boxes:
+        dims = tuple(float(d) for d in size)
+        params: dict[str, Any] = {"dims": dims, "rgba": PEDESTAL_RGBA, "mass": 600.0 * float(np.prod(dims))}
+        out.append(ObjectSpec(name=f"{support}_{suffix}", family="box", fixed=True, params=params,
+                              pose=Pose.from_matrix(X)))
+    return out
+
+
+# -- task objects from model files -----------------------------------------------------------------
+def check_object_file(path: str | Path) -> Path:
+    """Resolve ``path`` and check that Drake loads it as one free rigid body with collision geometry.
+
+    Args:
+        path: filesystem path (relative to the working folder) or ``package://`` URL of an SDF,
+            URDF, MJCF or DMD model, or of a mesh (.obj, .gltf, .glb, .vtk).
+
+    Returns:
+        The absolute path of the file.
+
+    Raises:
+        FileNotFoundError: the file does not exist (the message names it).
+        ValueError: the file cannot be loaded, holds no single free body, or has no collision
+            geometry (the message names the file and says why).
+    """
+    from manip_system.sim.objects import resolve_model_path
+
+    resolved = resolve_model_path(str(path))
+    _scratch_body(resolved)
+    return resolved
+
+
+def _scratch_body(path: Path):
+    """Parse ``path`` into a scratch plant: (plant, scene graph, body); errors name the file."""
+    from pydrake.geometry import Role
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from manip_system.sim.objects import ModelFileObject
+
+    try:
+        obj = ModelFileObject(path=str(path))
+        plant, scene_graph = AddMultibodyPlantSceneGraph(DiagramBuilder(), 0.0)
+        instance = obj.add_to_plant(plant, "object")
+        plant.Finalize()
+    except (RuntimeError, ValueError, IndexError) as e:
+        raise ValueError(f"object file {str(path)!r} cannot be loaded: {e}") from e
+    bodies = plant.GetBodyIndices(instance)
+    if len(bodies) != 1:
+        raise ValueError(f"object file {str(path)!r} holds {len(bodies)} bodies; a task object is one rigid body")
+    body = plant.get_body(bodies[0])
+    if not body.is_floating_base_body():
+        raise ValueError(f"object file {str(path)!r}: its body is welded, so it cannot be picked up")
+    frame = plant.GetBodyFrameIdIfExists(body.index())
+    if frame is None or not scene_graph.model_inspector().GetGeometries(frame, Role.kProximity):
+        raise ValueError(f"object file {str(path)!r} has no collision geometry")
+    return plant, scene_graph, body
+
+
+def _lowest_point(shape, X_WS: np.ndarray) -> float:
+    """Lowest world z [m] of a Drake shape posed at ``X_WS``."""
+    from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Sphere
+
+    R, z = X_WS[:3, :3], X_WS[2, 3]
+    if isinstance(shape, Sphere):
+        return z - shape.radius()
+    if isinstance(shape, Box):
+        return z - 0.5 * float(np.abs(R[2]) @ [shape.width(), shape.depth(), shape.height()])
+    if isinstance(shape, Ellipsoid):
+        return z - float(np.linalg.norm(R[2] * [shape.a(), shape.b(), shape.c()]))
+    if isinstance(shape, (Cylinder, Capsule)):
+        r, h, cz = shape.radius(), shape.length(), abs(R[2, 2])
+        rim = r if isinstance(shape, Capsule) else r * np.sqrt(max(0.0, 1.0 - cz * cz))
+        return z - 0.5 * h * cz - rim
+    if isinstance(shape, (Mesh, Convex)):
+        hull = shape.GetConvexHull()
+        v = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+        return float(np.min(v @ R[2]) + z)
+    raise ValueError(f"cannot find the lowest point of a {type(shape).__name__}")
+
+
+def rest_on_table(path: Path, pose: Pose, table_top: float) -> Pose:
+    """``pose`` of the model file's body with its height set so that its collision geometry's lowest
+    point lies :data:`FILE_OBJECT_DROP` above the table (x, y and orientation kept)."""
+    from pydrake.geometry import Role
+
+    plant, scene_graph, body = _scratch_body(path)
+    inspector = scene_graph.model_inspector()
+    X_WO = pose.matrix()
+    X_WO[2, 3] = 0.0
+    lowest = min(
+        _lowest_point(inspector.GetShape(g), X_WO @ inspector.GetPoseInFrame(g).GetAsMatrix4())
+        for g in inspector.GetGeometries(plant.GetBodyFrameIdIfExists(body.index()), Role.kProximity)
+    )
+    return Pose((pose.xyz[0], pose.xyz[1], table_top + FILE_OBJECT_DROP - lowest), pose.rpy)
+
+
 def sample_task_scenario(
     task: str,
     seed: int,
@@ -111,6 +353,7 @@ def sample_task_scenario(
     *,
     base: Scenario | None = None,
     num_clutter: tuple[int, int] = (0, 2),
+    object_file: str | Path | None = None,
 ) -> Scenario:
     """One episode's scenario for ``task`` drawn from ``split``.
 
@@ -120,14 +363,23 @@ def sample_task_scenario(
         split: one of :data:`SPLITS`.
         base: the scenario to start from (default: ``diagrams/TASK.yaml``).
         num_clutter: inclusive range of the number of distractors.
+        object_file: a model file (SDF/URDF/OBJ/..., see ``ModelFileObject``) that replaces the
+            task's grasped object. It keeps the object's name and its sampled planar pose (x, y,
+            yaw), and is lifted to rest on the table; it is used at the file's own size and mass.
 
     Returns:
-        The scenario; its grasped object and target keep the names of :data:`TASK_OBJECTS`.
+        The scenario; its grasped object and target keep the names of :data:`TASK_OBJECTS`. A
+        raised or tilted target is followed by its pedestal objects (:func:`pedestal_specs`).
+
+    Raises:
+        FileNotFoundError: ``object_file`` does not exist (the message names it).
+        ValueError: ``object_file`` cannot be loaded as one free rigid body (the message names it).
     """
     if task not in TASKS:
         raise ValueError(f"task must be one of {TASKS}, got {task!r}")
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    file_path = check_object_file(object_file) if object_file is not None else None
     base = base or load_scenario(task)
     rng = np.random.default_rng(seed)
     unseen_inst = split in ("unseen_instances", "all_combined")
@@ -148,9 +400,14 @@ def sample_task_scenario(
         else:
             objects.append(spec)
             continue
-        objects.append(
-            replace(spec, seed=int(rng.integers(2**31)), split=instance_split, pose=pose)
-        )
+        spec = replace(spec, seed=int(rng.integers(2**31)), split=instance_split, pose=pose)
+        if spec.name == obj_name and file_path is not None:
+            spec = replace(spec, family="file", file=str(file_path), params={},
+                           pose=rest_on_table(file_path, pose, base.table.top_z))
+        elif spec.name == target_name:
+            spec = replace(spec, pose=lift_above_table(spec.pose, support_half_extents(spec, base),
+                                                       base.table.top_z))
+        objects.append(spec)
     placed = [np.asarray(o.pose.xyz) for o in objects]
     kinds = UNSEEN_CLUTTER if unseen_clutter else SEEN_CLUTTER
     n = int(rng.integers(num_clutter[0], num_clutter[1] + 1))
@@ -164,4 +421,8 @@ def sample_task_scenario(
         placed.append(np.asarray(pose.xyz))
         kind = kinds[int(rng.integers(len(kinds)))]
         objects.append(ObjectSpec(name=f"clutter{i}", family=kind, seed=int(rng.integers(2**31)), pose=pose))
+    target = next(o for o in objects if o.name == target_name)
+    geometry = pedestal_geometry(target.pose.matrix(), support_half_extents(target, base), base.table.top_z)
+    if geometry is not None:
+        objects += pedestal_specs(target_name, geometry)
     return replace(base, name=f"{task}/{split}/{seed}", objects=tuple(objects))
