@@ -48,7 +48,7 @@ RESUMABLE_CHANGES = ("steps", "checkpoint_every", "device", "threads")
 def _default_times() -> TrainTimeConfig:
     return TrainTimeConfig(
         intervals=((0.2, 1.0), (0.04, 0.2), (0.008, 0.04), (0.0005, 0.008)),
-        samples_per_interval=7,
+        samples_per_interval=24,
     )
 
 
@@ -70,10 +70,14 @@ class TrainConfig:
 
     Attributes:
         steps: total optimizer steps (one demonstration each).
-        lr: Adam learning rate.
-        times: diffusion times drawn per step; default 7 in each of [0.2, 1], [0.04, 0.2],
-            [0.008, 0.04] and [0.0005, 0.008] (28 noisy poses, below the sampler's last time
-            0.001, where the kernel spread is ~5 mm / ~4.5 degrees).
+        lr: Adam learning rate at the start.
+        lr_final: learning rate at the last step; the rate follows a cosine from ``lr`` down to
+            it (``lr_final == lr`` keeps it constant). Default ``lr / 20``.
+        times: diffusion times drawn per step; default 24 in each of [0.2, 1], [0.04, 0.2],
+            [0.008, 0.04] and [0.0005, 0.008] (96 noisy poses, below the sampler's last time
+            0.001, where the kernel spread is ~5 mm / ~4.5 degrees). The scene encoding, which
+            costs most of a step, is shared by all of them: 96 poses measured 0.59 s a step
+            against 0.51 s for 28 (bottle pick, 1 thread).
         diffusion: kernel scales, contact radius, loss length unit (default
             :data:`TRAIN_LOSS_LENGTH_UNIT`).
         model: score-model sizes.
@@ -90,6 +94,7 @@ class TrainConfig:
 
     steps: int = 1500
     lr: float = 1e-3
+    lr_final: float = 5e-5
     times: TrainTimeConfig = field(default_factory=_default_times)
     diffusion: diffusion.DiffusionConfig = field(default_factory=_default_diffusion)
     model: ScoreModelConfig = field(default_factory=ScoreModelConfig)
@@ -109,8 +114,19 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"TrainConfig.seed must be an integer >= 0, got {self.seed!r}")
-        if not isinstance(self.lr, (int, float)) or not math.isfinite(self.lr) or self.lr <= 0:
-            raise ValueError(f"TrainConfig.lr must be a finite number > 0, got {self.lr!r}")
+        for name in ("lr", "lr_final"):
+            v = getattr(self, name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or v <= 0
+            ):
+                raise ValueError(f"TrainConfig.{name} must be a finite number > 0, got {v!r}")
+        if self.lr_final > self.lr:
+            raise ValueError(
+                f"TrainConfig.lr_final ({self.lr_final}) must not exceed TrainConfig.lr ({self.lr})"
+            )
         for name in ("color_jitter", "position_noise", "grad_clip"):
             v = getattr(self, name)
             if (
@@ -133,6 +149,12 @@ class TrainConfig:
             self.device == "cpu" or self.device.startswith("cuda")
         ):
             raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """The learning rate of (0-based) ``step``: a cosine from ``cfg.lr`` to ``cfg.lr_final``."""
+    frac = step / max(1, cfg.steps - 1)
+    return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * frac))
 
 
 def config_from_dict(data: dict) -> TrainConfig:
@@ -243,7 +265,9 @@ def train(
         out_path: checkpoint file, rewritten every ``checkpoint_every`` steps and at the end.
         config: settings (default :class:`TrainConfig`).
         resume: continue from the checkpoint at ``out_path`` if it exists (same demos, task, stage
-            and config up to :data:`RESUMABLE_CHANGES`); otherwise start afresh.
+            and config up to :data:`RESUMABLE_CHANGES`); otherwise start afresh. An interrupted
+            run resumed with the same ``steps`` ends as if uninterrupted; a larger ``steps``
+            stretches the rest of the learning-rate cosine over the new total.
         progress: show a tqdm bar with the moving-average loss and the speed.
 
     Returns:
@@ -320,6 +344,8 @@ def train(
     )
     model.train()
     for step in range(start, cfg.steps):
+        for group in opt.param_groups:
+            group["lr"] = learning_rate(cfg, step)
         epoch, pos = divmod(step, n)
         order = torch.randperm(
             n, generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)

@@ -19,7 +19,6 @@ from manip_system.learning.train import TrainConfig, config_from_dict, train
 torch.set_num_threads(1)
 
 
-
 @pytest.fixture(scope="module")
 def demos() -> list:
     return [synthetic_demo(i, n_scene=300, n_grasp=60) for i in range(2)]
@@ -70,12 +69,14 @@ def test_checkpoint_content_and_config_round_trip(tmp_path: Path, demos: list) -
 
 
 def test_resume_continues_exactly(tmp_path: Path, demos: list) -> None:
+    # A constant rate: the cosine schedule spans `steps`, which a resume may extend.
+    lr = {"lr": 1e-3, "lr_final": 1e-3}
     straight = tmp_path / "straight.pt"
-    train(demos, "pick", straight, _cfg(steps=6), progress=False)
+    train(demos, "pick", straight, _cfg(steps=6, **lr), progress=False)
     split = tmp_path / "split.pt"
-    first = train(demos, "pick", split, _cfg(steps=3), progress=False)
+    first = train(demos, "pick", split, _cfg(steps=3, **lr), progress=False)
     assert load_checkpoint(split).step == 3
-    second = train(demos, "pick", split, _cfg(steps=6), resume=True, progress=False)
+    second = train(demos, "pick", split, _cfg(steps=6, **lr), resume=True, progress=False)
     assert second["start_step"] == 3 and second["steps"] == 6
     a, b = load_checkpoint(straight), load_checkpoint(split)
     assert b.step == 6
@@ -122,7 +123,7 @@ def test_config_dict_is_json_ready() -> None:
 
     d = to_dict(TrainConfig())
     assert config_from_dict(json.loads(json.dumps(d))) == TrainConfig()
-    assert TrainConfig().times.batch_size == 28
+    assert TrainConfig().times.batch_size == 96
     # the fine interval reaches below the sampler's end; translation weighted per 0.1 m
     assert min(lo for lo, _ in TrainConfig().times.intervals) == 0.0005
     assert TrainConfig().diffusion.loss_length_unit == 0.1 and TrainConfig().lr == 1e-3
@@ -134,3 +135,16 @@ def test_save_checkpoint_is_atomic(tmp_path: Path, demos: list) -> None:
     ckpt = load_checkpoint(path)
     save_checkpoint(path, ckpt)
     assert not (tmp_path / "a.pt.tmp").exists() and load_checkpoint(path).step == 1
+
+
+def test_learning_rate_follows_a_cosine_from_lr_to_lr_final() -> None:
+    from manip_system.learning.train import learning_rate
+
+    cfg = TrainConfig(steps=101, lr=1e-3, lr_final=1e-4)
+    assert learning_rate(cfg, 0) == pytest.approx(1e-3, rel=1e-12)
+    assert learning_rate(cfg, 50) == pytest.approx(5.5e-4, rel=1e-12)
+    assert learning_rate(cfg, 100) == pytest.approx(1e-4, rel=1e-12)
+    rates = [learning_rate(cfg, i) for i in range(101)]
+    assert all(b <= a for a, b in zip(rates, rates[1:]))
+    with pytest.raises(ValueError, match="lr_final"):
+        TrainConfig(lr=1e-3, lr_final=2e-3)
