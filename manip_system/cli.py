@@ -56,6 +56,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.scripted and args.object_file:
+        raise CliError("--object-file needs the learned policy (drop --scripted): the scripted policy "
+                       "grasps the procedural mug's rim or bottle's cap")
     meshcat = None
     if args.meshcat or args.record:
         meshcat = _load("manip_system.viz.meshcat_draw:start_meshcat")()
@@ -66,7 +69,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         run = _load("manip_system.systems.full_stack:run_learned_episode")
         result = run(args.task, args.seed, split=args.split, checkpoints=args.checkpoints,
-                     meshcat=meshcat, record=args.record)
+                     meshcat=meshcat, record=args.record, object_file=args.object_file)
     _print_result(result, args.json)
     return 0 if result.get("success") else 1
 
@@ -124,7 +127,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     evaluate = _load("manip_system.eval.runner:evaluate")
     report = evaluate(args.task, args.split, args.episodes, args.out, workers=args.workers, seed=args.seed,
-                      scripted=args.scripted, checkpoints=args.checkpoints, progress=not args.json)
+                      scripted=args.scripted, checkpoints=args.checkpoints, object_file=args.object_file,
+                      progress=not args.json)
     if args.json:
         print(json.dumps(report["summary"], default=float))
     else:
@@ -154,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--checkpoints", metavar="DIR", help="folder of {task}_{pick,place}.pt (default: models/checkpoints)")
     run.add_argument("--meshcat", action="store_true", help="show the episode in Meshcat (localhost)")
     run.add_argument("--record", metavar="FILE.html", help="write a standalone Meshcat recording")
+    run.add_argument("--object-file", metavar="PATH",
+                     help="SDF/URDF/OBJ model that replaces the task's mug or bottle (learned policy only)")
     run.add_argument("--json", action="store_true", help="print one JSON object")
     run.set_defaults(func=cmd_run)
 
@@ -186,6 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, metavar="DIR", help="results.json, results.md (resumes)")
     ev.add_argument("--scripted", action="store_true", help="evaluate the ground-truth scripted policy")
     ev.add_argument("--checkpoints", metavar="DIR", help="learned policy checkpoints (default: shipped)")
+    ev.add_argument("--object-file", metavar="PATH",
+                    help="SDF/URDF/OBJ model that replaces the task's mug or bottle (learned policy only)")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")
     ev.set_defaults(func=cmd_eval)
 

@@ -4,6 +4,8 @@ Episodes run in worker processes (each builds its own station); every finished e
 to ``DIR/episodes.jsonl`` at once, so an interrupted run resumes where it stopped. At the end
 ``DIR/results.json`` holds the configuration and every episode, and ``DIR/results.md`` the table of
 pick, place and total success with 95 % Wilson intervals, the failure reasons and timing percentiles.
+With ``object_file`` every episode's grasped object comes from that model file (learned policy only),
+and each episode's record names it.
 """
 
 from __future__ import annotations
@@ -44,11 +46,13 @@ def _episode(job: dict) -> dict:
         else:
             from manip_system.systems.full_stack import run_learned_episode
 
-            out = run_learned_episode(job["task"], job["seed"], split=job["split"], checkpoints=job["checkpoints"])
+            out = run_learned_episode(job["task"], job["seed"], split=job["split"], checkpoints=job["checkpoints"],
+                                      object_file=job.get("object_file"))
     except Exception as e:  # one broken episode must not end the evaluation
         out = {"success": False, "pick_success": False, "place_success": False, "outcome": "ERROR",
                "reason": f"{type(e).__name__}: {e}", "timings": {}}
     out["seed"], out["split"], out["task"] = job["seed"], job["split"], job["task"]
+    out["object_file"] = job.get("object_file")
     out["wall_seconds"] = time.perf_counter() - t0
     return out
 
@@ -72,8 +76,8 @@ def summarize(episodes: list[dict]) -> dict[str, Any]:
     return {"episodes": n, "success": table, "failure_reasons": dict(reasons.most_common()), "timings": timings}
 
 
-def markdown(task: str, split: str, policy: str, summary: dict) -> str:
-    """The results table in the shape of the paper's Table 1."""
+def markdown(task: str, split: str, policy: str, summary: dict, object_file: str | None = None) -> str:
+    """The results table in the shape of the paper's Table 1 (``object_file``: named in the title)."""
     s = summary["success"]
 
     def cell(key: str) -> str:
@@ -81,7 +85,7 @@ def markdown(task: str, split: str, policy: str, summary: dict) -> str:
         return f"{r['rate']:.2f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}] ({r['successes']}/{summary['episodes']})"
 
     lines = [
-        f"# {task}, split {split}, {policy} policy",
+        f"# {task}, split {split}, {policy} policy" + (f", object from {object_file}" if object_file else ""),
         "",
         "| task | split | pick | place | total |",
         "|---|---|---|---|---|",
@@ -109,6 +113,7 @@ def evaluate(
     seed: int = 0,
     scripted: bool = False,
     checkpoints: str | None = None,
+    object_file: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``task`` on ``split`` (scene seeds ``seed .. seed+episodes-1``).
@@ -116,9 +121,17 @@ def evaluate(
     Args:
         scripted: use the ground-truth scripted policy instead of the learned full stack.
         checkpoints: folder of the learned policy's checkpoints (default: the shipped ones).
+        object_file: a model file (SDF/URDF/OBJ/...) that replaces the task's object in every
+            episode (``sample_task_scenario``); checked before any episode runs.
 
     Returns:
         The ``results.json`` content.
+
+    Raises:
+        FileNotFoundError: ``object_file`` does not exist.
+        ValueError: bad arguments; ``object_file`` unreadable, or given with ``scripted`` (the
+            scripted policy grasps the procedural mug's rim and bottle's cap); ``out_dir`` holds
+            episodes of another object file.
     """
     from tqdm import tqdm
 
@@ -128,6 +141,13 @@ def evaluate(
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     if episodes < 1 or workers < 1:
         raise ValueError("episodes and workers must be >= 1")
+    if object_file is not None:
+        if scripted:
+            raise ValueError("an object file needs the learned policy: the scripted policy grasps the "
+                             "procedural mug's rim or bottle's cap")
+        from manip_system.sim.tasks import check_object_file
+
+        object_file = str(check_object_file(object_file))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
@@ -136,10 +156,13 @@ def evaluate(
         for line in log.read_text().splitlines():
             if line.strip():
                 e = json.loads(line)
+                if e.get("object_file") != object_file:
+                    raise ValueError(f"{log} holds episodes with object file {e.get('object_file')!r}, "
+                                     f"not {object_file!r}: use another --out folder")
                 done[e["seed"]] = e
     seeds = [seed + i for i in range(episodes)]
-    jobs = [{"task": task, "split": split, "seed": s, "scripted": scripted, "checkpoints": checkpoints}
-            for s in seeds if s not in done]
+    jobs = [{"task": task, "split": split, "seed": s, "scripted": scripted, "checkpoints": checkpoints,
+             "object_file": object_file} for s in seeds if s not in done]
     bar = tqdm(total=episodes, initial=episodes - len(jobs), desc=f"eval {task}/{split}", unit="ep",
                disable=not progress)
     with log.open("a") as f:
@@ -165,7 +188,7 @@ def evaluate(
     summary = summarize(eps)
     policy = "scripted" if scripted else "learned"
     report = {"task": task, "split": split, "policy": policy, "seed": seed, "workers": workers,
-              "summary": summary, "episodes": eps}
+              "object_file": object_file, "summary": summary, "episodes": eps}
     (out / "results.json").write_text(json.dumps(report, indent=1, default=float))
-    (out / "results.md").write_text(markdown(task, split, policy, summary))
+    (out / "results.md").write_text(markdown(task, split, policy, summary, object_file))
     return report

@@ -310,6 +310,7 @@ def run_learned_episode(
     record: str | Path | None = None,
     num_candidates: int = 10,
     threads: int = 1,
+    object_file: str | Path | None = None,
 ) -> dict[str, Any]:
     """One complete episode with the shipped (or given) pick and place checkpoints.
 
@@ -321,17 +322,22 @@ def run_learned_episode(
         meshcat: a Meshcat instance to draw in; record: write a standalone HTML recording there.
         num_candidates: K candidates per proposal.
         threads: torch CPU threads for the proposer (one is fastest on a busy 2-core machine).
+        object_file: a model file (SDF/URDF/OBJ/...) that replaces the task's object
+            (``sample_task_scenario``); the result's ``object_file`` names it (None: the task's own).
 
     Raises:
-        FileNotFoundError: a checkpoint is missing (the message says how to train it).
+        FileNotFoundError: a checkpoint or ``object_file`` is missing (the message names it).
+        ValueError: ``object_file`` cannot be loaded as one free rigid body.
     """
+    from manip_system.sim.tasks import check_object_file, sample_task_scenario
+
+    if object_file is not None:  # fail before the checkpoints load
+        object_file = check_object_file(object_file)
     import torch
 
     from manip_system.learning.pose_model import PoseModel
 
     torch.set_num_threads(threads)
-    from manip_system.sim.tasks import sample_task_scenario
-
     folder = Path(checkpoints) if checkpoints is not None else CHECKPOINTS
     models = {}
     for stage in ("pick", "place"):
@@ -344,7 +350,7 @@ def run_learned_episode(
         models[stage] = PoseModel.load(path)
     t0 = time.perf_counter()
     stack = build_full_stack(
-        sample_task_scenario(task, seed, split),
+        sample_task_scenario(task, seed, split, object_file=object_file),
         pick_proposer=models["pick"], place_proposer=models["place"],
         meshcat=meshcat, num_candidates=num_candidates, seed=seed,
     )
@@ -361,5 +367,6 @@ def run_learned_episode(
             meshcat.PublishRecording()
             save_recording(meshcat, record)
     out["timings"]["build"] = build_s
-    out.update(seed=seed, split=split, checkpoints={k: m.info for k, m in models.items()})
+    out.update(seed=seed, split=split, checkpoints={k: m.info for k, m in models.items()},
+               object_file=None if object_file is None else str(object_file))
     return out
