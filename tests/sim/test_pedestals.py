@@ -60,7 +60,7 @@ def test_pedestal_reaches_from_table_to_support_underside(task: str) -> None:
         names = [o.name for o in scenario.objects]
         assert f"{support}_pedestal" in names and f"{support}_pedestal_cap" in names, names
         station = build_station(scenario, cameras=False)
-        boxes, context = _boxes(station)
+        boxes, _ = _boxes(station)
         X_S, h_S = _find(boxes, f"{support}::{part}")  # the hanger's base, the tray's plate
         X_col, h_col = _find(boxes, f"{support}_pedestal::box")
         X_cap, h_cap = _find(boxes, f"{support}_pedestal_cap::box")
@@ -93,7 +93,6 @@ def test_pedestal_reaches_from_table_to_support_underside(task: str) -> None:
             assert not body.is_floating_base_body()
             assert station.object_models[model].rgba == PEDESTAL_RGBA
         assert np.abs(np.array(PEDESTAL_RGBA[:3]) - TABLE_RGBA).max() > 0.1
-        del context
 
 
 def test_pedestal_is_seen_by_the_cameras_and_known_to_the_planner() -> None:
