@@ -14,7 +14,7 @@ from manip_system.sim.tasks import (
 )
 
 TOL = 0.002  # the brief's 2 mm
-SEEDS = {"mug_on_hanger": (700, 703, 704), "bottle_on_tray": (701, 702, 706)}
+SEEDS = {"mug_on_hanger": (700, 703), "bottle_on_tray": (701, 703)}  # 703: lifted clear of the table
 SUPPORT = {"mug_on_hanger": ("hanger", "base"), "bottle_on_tray": ("tray", "plate")}
 TABLE_RGBA = np.array([0.62, 0.52, 0.42])
 
@@ -123,6 +123,35 @@ def test_pedestal_is_seen_by_the_cameras_and_known_to_the_planner() -> None:
     side = X_col[:3, :3] @ np.array([h_col[0] + 0.002, 0.0, 0.0]) + X_col[:3, 3]
     assert model.fixture_distance(side[None])[0] == pytest.approx(0.002, abs=2e-4)
     assert model.fixture_points_mask(cloud.xyz[on_column], 0.005).all()
+
+
+@pytest.mark.parametrize("task", sorted(SEEDS))
+def test_every_unseen_pose_support_has_a_pedestal_touching_it_and_the_table(task: str) -> None:
+    """Scenario level (no station build), over more seeds: pedestal boxes from the object specs."""
+    from manip_system.sim.station import make_object
+
+    support, part = SUPPORT[task]
+    for seed in range(710, 720):
+        scenario = sample_task_scenario(task, seed, "unseen_poses")
+        obj = make_object(scenario.object(support), scenario)
+        half_S = 0.5 * np.array((obj.base_length, obj.base_width) if task == "mug_on_hanger" else (obj.length, obj.width))
+        X_WO = scenario.object(support).pose.matrix()
+        under = _face(X_WO @ _shift(0.0), np.array([*half_S, 0.0]), 1)
+        assert under[:, 2].min() > scenario.table.top_z + 0.009  # clear of the table
+        col, cap = scenario.object(f"{support}_pedestal"), scenario.object(f"{support}_pedestal_cap")
+        assert col.fixed and cap.fixed and col.family == cap.family == "box"
+        h_col, h_cap = 0.5 * np.array(col.params["dims"]), 0.5 * np.array(cap.params["dims"])
+        X_col, X_cap = col.pose.matrix() @ _shift(h_col[2]), cap.pose.matrix() @ _shift(h_cap[2])
+        assert np.all(np.abs(_face(X_col, h_col, -1)[:, 2] - scenario.table.top_z) < TOL)
+        assert np.all(np.abs((_face(X_cap, h_cap, 1) - X_WO[:3, 3]) @ X_WO[:3, 2]) < TOL)
+        assert np.all(_in_box(_face(X_col, h_col, 1), X_cap, h_cap))
+
+
+def _shift(z: float) -> np.ndarray:
+    """From a box's bottom-face frame (a clutter box's object frame) to its centre."""
+    X = np.eye(4)
+    X[2, 3] = z
+    return X
 
 
 def test_level_supports_stand_on_the_table_without_pedestal() -> None:
