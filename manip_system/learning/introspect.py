@@ -188,7 +188,8 @@ class Denoising:
     Attributes:
         proposals: what :meth:`PoseModel.propose` returns for the same inputs and seed.
         path: ``[S, P, 4, 4]`` every particle's pose before the first and after every step.
-        index: ``[K]`` particles returned, best first (``path[-1, index] == proposals.X_WG``).
+        index: ``[K]`` particles returned, best first (``path[-1, index]`` is ``proposals.X_WG`` before
+            the final re-orthonormalisation of the rotations, within 1e-12).
     """
 
     proposals: core_types.PoseProposals
@@ -310,14 +311,22 @@ class EquivarianceCheck:
 
 def equivariance_report(
     model: PoseModel, scene: core_types.PointCloud, grasp: core_types.PointCloud, X_delta: np.ndarray,
-    num_samples: int = 10, seed: int = 0,
+    num_samples: int = 10, seed: int = 0, *, reference: core_types.PoseProposals | None = None,
 ) -> EquivarianceCheck:
     """Propose in ``scene`` and in ``X_delta · scene`` (both ways, same seed) to measure how the
-    proposals follow the scene; ``.summary()`` has the numbers."""
+    proposals follow the scene; ``.summary()`` has the numbers.
+
+    Args:
+        reference: ``model.propose(scene, grasp, num_samples, seed)`` when already computed (saves a call).
+    """
     D = np.asarray(X_delta, dtype=np.float64)
+    if reference is None:
+        reference = model.propose(scene, grasp, num_samples, seed)
+    if len(reference) != num_samples:
+        raise ValueError(f"reference has {len(reference)} proposals, expected num_samples={num_samples}")
     return EquivarianceCheck(
         D,
-        model.propose(scene, grasp, num_samples, seed),
+        reference,
         propose_moved(model, scene, grasp, D, num_samples, seed),
         model.propose(scene.transformed(D, "W"), grasp, num_samples, seed),
     )
