@@ -303,14 +303,18 @@ def describe_demos(demos: list[Demo]) -> list[dict]:
     return rows
 
 
-def draw_denoising(meshcat: Any, path: str, denoising: Denoising, *, every: int = 1) -> None:
+def draw_denoising(meshcat: Any, path: str, denoising: Denoising, *, every: int = 1, animate: bool = True,
+                   frames_per_second: float = 10.0) -> None:
     """Draw the sampler's paths: the positions of G of every particle as a polyline (returned ones
     coloured by rank, red = best, the rest grey), their start points, and the returned poses as
-    ranked triads. ``every`` thins the steps drawn."""
-    from pydrake.geometry import Rgba, Sphere
+    ranked triads. ``every`` thins the steps drawn. With ``animate``, a small triad per particle
+    (``path/particles/NNN``) moves along its path in a Meshcat animation (one frame per step drawn;
+    play it with Meshcat's animation controls); it replaces any animation already set."""
+    from pydrake.geometry import MeshcatAnimation, Rgba, Sphere
     from pydrake.math import RigidTransform
 
-    from manip_system.viz.meshcat_draw import draw_ranked_poses
+    from manip_system.sim.conversions import to_rigid_transform
+    from manip_system.viz.meshcat_draw import draw_ranked_poses, draw_triad
 
     meshcat.Delete(path)
     P = denoising.path.shape[1]
@@ -327,6 +331,13 @@ def draw_denoising(meshcat: Any, path: str, denoising: Denoising, *, every: int 
         meshcat.SetObject(f"{path}/start/{p:03d}", Sphere(0.003), c)
         meshcat.SetTransform(f"{path}/start/{p:03d}", RigidTransform(denoising.path[0, p, :3, 3]))
     draw_ranked_poses(meshcat, f"{path}/proposals", denoising.proposals.X_WG)
+    if animate:
+        anim = MeshcatAnimation(frames_per_second)
+        for p in range(P):
+            draw_triad(meshcat, f"{path}/particles/{p:03d}", denoising.path[0, p], length=0.02, radius=0.001)
+            for frame, s in enumerate(steps):
+                anim.SetTransform(frame, f"{path}/particles/{p:03d}", to_rigid_transform(denoising.path[s, p]))
+        meshcat.SetAnimation(anim)
 
 
 def evaluate_splits(task: str, splits: tuple[str, ...], episodes: int, out_dir: str | Path, *,

@@ -107,7 +107,8 @@ def test_drawing_in_meshcat(meshcat) -> None:
     path[:, :, 0, 3] = np.linspace(0.1, 0.0, 4)[:, None]
     den = Denoising(PoseProposals(path[-1, :2], np.array([1.0, 0.5])), path, np.array([2, 0]))
     nt.draw_denoising(meshcat, "den", den, every=2)
-    for p in ("den/paths/000", "den/paths/002", "den/start/001", "den/proposals/000", "den/proposals/001"):
+    for p in ("den/paths/000", "den/paths/002", "den/start/001", "den/proposals/000", "den/proposals/001",
+              "den/particles/002/z"):
         assert meshcat.HasPath(p), p
     nt.draw_points(meshcat, "pts", np.zeros((3, 3)), np.ones((3, 3)), X_WF=np.eye(4))
     assert meshcat.HasPath("pts")
