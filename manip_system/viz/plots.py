@@ -116,9 +116,9 @@ def plot_success_by_split(reports: Sequence[dict], title: str | None = None) -> 
     n = [r["summary"]["episodes"] for r in reports]
     ax.set_xticks(x, [f"{s}\n(N={m})" for s, m in zip(splits, n)])
     policy = reports[0].get("policy", "")
-    ax.set(ylim=(0, 1.05), ylabel="success rate",
+    ax.set(ylim=(0, 1.2), yticks=np.linspace(0, 1, 6), ylabel="success rate",
            title=title or f"{reports[0]['task']}, {policy} policy (95% Wilson intervals)")
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper center", ncol=3)
     return fig
 
 
