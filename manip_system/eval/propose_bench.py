@@ -61,6 +61,32 @@ def stage_errors(task: str, stage: str, demo: Demo, X_WG: np.ndarray) -> list[ta
     return out
 
 
+def moved_scene(demo: Demo, X_NW: np.ndarray) -> Demo:
+    """The held-out scene ``demo`` moved rigidly by ``X_NW [4, 4]`` (old world W to new world N).
+
+    The scene clouds, the demonstrated poses and the ground truth (``X_WO_pick``, ``X_W_target``)
+    move; grasp clouds and ``X_GO_place`` are in G and do not. A bi-equivariant model's proposals
+    for the moved scene should be the moved proposals (checked with :func:`stage_errors`).
+    """
+    from dataclasses import replace
+
+    from manip_system.core.types import PointCloud
+
+    X_NW = np.asarray(X_NW, dtype=float)
+    if X_NW.shape != (4, 4) or not np.allclose(X_NW[:3, :3] @ X_NW[:3, :3].T, np.eye(3), atol=1e-9):
+        raise ValueError("X_NW must be a [4, 4] rigid transform")
+
+    def move(s):
+        xyz = s.scene.xyz @ X_NW[:3, :3].T + X_NW[:3, 3]
+        scene = PointCloud(xyz=xyz, rgb=s.scene.rgb, frame="W")
+        return replace(s, scene=scene, X_WG=X_NW @ s.X_WG)
+
+    truth = dict(demo.meta["truth"])
+    for key in ("X_WO_pick", "X_W_target"):
+        truth[key] = (X_NW @ np.asarray(truth[key])).tolist()
+    return replace(demo, pick=move(demo.pick), place=move(demo.place), meta={**demo.meta, "truth": truth})
+
+
 def num_modes(task: str, stage: str) -> int:
     return {("mug_on_hanger", "pick"): 8, ("bottle_on_tray", "pick"): 4,
             ("mug_on_hanger", "place"): 1, ("bottle_on_tray", "place"): 4}[(task, stage)]

@@ -198,14 +198,34 @@ FULL = SamplerConfig(
 )
 
 
+def scene_frame(scene_xyz: Tensor) -> Tensor:
+    """``[4, 4]`` frame of a cloud that moves with it: origin at the centroid, axes the principal
+    axes (largest spread first), each signed so the cloud's third moment along it is >= 0, the
+    third completing a right-handed frame. For ``X·cloud`` it is ``X`` times the frame of the cloud
+    (up to rounding, away from ties in spread or skew)."""
+    xyz = scene_xyz.detach().to("cpu", torch.float64)
+    c = xyz.mean(0)
+    d = xyz - c
+    _, V = torch.linalg.eigh(d.T @ d / max(1, d.shape[0]))
+    V = V.flip(-1)  # descending spread
+    skew = ((d @ V) ** 3).sum(0)
+    V = V * torch.where(skew < 0, -1.0, 1.0).to(V)
+    V[:, 2] = torch.linalg.cross(V[:, 0], V[:, 1], dim=-1)
+    return se3.make_pose(V, c)
+
+
 def initial_poses(scene_xyz: Tensor, n: int, margin: float, generator: torch.Generator) -> Tensor:
     """Broad initial noise: ``[n, 4, 4]`` float64 poses, rotations uniform, positions uniform in
-    the scene's bounding box grown by ``margin`` [m]. Draws: rotations, then positions (CPU)."""
-    xyz = scene_xyz.detach().to("cpu", torch.float64)
-    lo, hi = xyz.amin(0) - margin, xyz.amax(0) + margin
+    the scene's box grown by ``margin`` [m], the box aligned with :func:`scene_frame`. Draws:
+    rotations, then positions (CPU). The draws are made in the scene's own frame, so a moved scene
+    gets the moved initial poses for the same generator state, and with an equivariant score the
+    same seed gives the moved proposals."""
+    F = scene_frame(scene_xyz)
+    local = se3.apply(se3.inverse(F), scene_xyz.detach().to("cpu", torch.float64))
+    lo, hi = local.amin(0) - margin, local.amax(0) + margin
     R = se3.random_rotation(n, generator=generator, dtype=torch.float64, device="cpu")
     u = torch.rand(n, 3, generator=generator, dtype=torch.float64)
-    return se3.make_pose(R, lo + u * (hi - lo))
+    return F @ se3.make_pose(R, lo + u * (hi - lo))
 
 
 def _clip(x: Tensor, limit: Tensor | float) -> Tensor:

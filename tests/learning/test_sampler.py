@@ -275,3 +275,29 @@ def test_contact_centroids_weigh_grasp_points_by_scene_contacts() -> None:
     # pose 1 touches nothing: weights fall off from the nearest point (all three equally far in z
     # but points 1 and 2 are nearer the scene's x) and stay on the grasp segment
     assert 0.1 <= float(c[1, 0]) <= 0.2 and abs(float(c[1, 1])) < 1e-12
+
+
+def test_initial_poses_move_with_the_scene() -> None:
+    from manip_system.learning.sampler import initial_poses, scene_frame
+
+    g = torch.Generator().manual_seed(5)
+    # an elongated, skewed cloud (distinct spreads and third moments along every axis)
+    xyz = torch.rand(400, 3, generator=g, dtype=torch.float64) ** 2 * torch.tensor([0.6, 0.3, 0.1])
+    X = se3.make_pose(
+        se3.random_rotation(1, generator=g, dtype=torch.float64)[0],
+        torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64),
+    )
+    a = initial_poses(xyz, 16, 0.05, torch.Generator().manual_seed(0))
+    b = initial_poses(se3.apply(X, xyz), 16, 0.05, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(b, X @ a, rtol=0, atol=1e-9)
+    F = scene_frame(xyz)
+    torch.testing.assert_close(
+        F[:3, :3] @ F[:3, :3].T, torch.eye(3, dtype=torch.float64), atol=1e-12, rtol=0
+    )
+    assert float(torch.linalg.det(F[:3, :3])) == pytest.approx(1.0, abs=1e-12)
+    # positions lie in the cloud's box (in its own frame) grown by the margin
+    local = se3.apply(se3.inverse(F), a[:, :3, 3])
+    box = se3.apply(se3.inverse(F), xyz)
+    assert bool(
+        (local >= box.amin(0) - 0.05 - 1e-12).all() and (local <= box.amax(0) + 0.05 + 1e-12).all()
+    )
