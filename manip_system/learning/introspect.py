@@ -9,10 +9,9 @@ or changes the model.
 Bi-equivariance of the proposals. The score is exactly left-invariant (moving the scene by ΔX
 moves its field with it), so a sampler started from ``ΔX·X₀`` with the same noise ends at
 ``ΔX·X``: :func:`propose_moved` does that and :func:`equivariance_report` measures it. The plain
-:meth:`PoseModel.propose` draws its initial poses from the scene's axis-aligned bounding box, which
-a rotation changes, so in a rotated scene it starts elsewhere and need not find the same modes:
-the report measures that separately (for a pure translation the bounding box moves along and the
-two agree).
+:meth:`PoseModel.propose` draws its initial poses in the scene's principal-axes frame
+(:func:`~manip_system.learning.sampler.scene_frame`), which moves with the scene, so it gives the
+moved proposals too; the report measures both.
 
 >>> import numpy as np
 >>> X = rigid_motion(90.0, (0, 0, 1), (0.1, 0.0, 0.0))
@@ -227,7 +226,7 @@ def propose_moved(
         raise ValueError(f"X_delta must be [4, 4], got {D.shape}")
     se3.check_pose(torch.as_tensor(D), name="X_delta")
     cfg = model.sampler
-    original = _torch_cloud(scene, m, "scene", "W")  # the initial poses come from its bounding box
+    original = _torch_cloud(scene, m, "scene", "W")  # the initial poses come from its frame
     moved = _torch_cloud(scene.transformed(D, "W"), m, "scene", "W")
     g = _torch_cloud(grasp, m, "grasp", "G")
     gen = torch.Generator().manual_seed(int(seed))
