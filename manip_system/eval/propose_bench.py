@@ -95,7 +95,7 @@ def num_modes(task: str, stage: str) -> int:
 def heldout_scenes(task: str, split: str, n: int, cache: Path, *, progress: bool = True) -> list[Demo]:
     """``n`` held-out scenes of ``split`` (collected once with the demonstrator, then cached)."""
     folder = cache / task / split
-    have = load_demos(folder) if folder.is_dir() else []
+    have = load_demos(folder) if any(folder.glob("*.npz")) else []
     if len(have) < n:
         from manip_system.demos.demonstrator import collect
 
