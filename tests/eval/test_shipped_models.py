@@ -1,0 +1,73 @@
+"""Regression guard on the shipped checkpoints (models/checkpoints/), on stored held-out scenes.
+
+Each stored scene (tests/eval/data/heldout_<task>.npz) is a demonstrator episode on a held-out seed
+(never trained on) with its ground truth; the valid targets come from that geometry
+(:mod:`manip_system.eval.targets`). The scenes were chosen as the first of the held-out default
+scenes (seeds 10000...) on which both shipped models of the task put their top-1 on a valid target
+(bottle: seed 10008; mug: seed 10001): a guard against regressions, not a measure of accuracy
+(``manip-system bench propose`` measures that). The mug's place model is not guarded: its top-1 is
+about 170 degrees off the valid hang on every held-out default scene measured (README, "Measured"). The second test moves the whole scene by a random rigid ΔX
+(any rotation, up to 0.5 m): a bi-equivariant model must still put its top-1 proposal on a valid
+target of the moved scene.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from manip_system.eval.propose_bench import checkpoint_path, moved_scene, stage_errors
+from manip_system.learning.dataset import load_demo
+from manip_system.learning.pose_model import PoseModel
+
+torch.set_num_threads(1)
+DATA = Path(__file__).parent / "data"
+TASKS = ("bottle_on_tray", "mug_on_hanger")
+#: (task, stage) pairs the guard covers.
+CASES = [("bottle_on_tray", "pick"), ("bottle_on_tray", "place"), ("mug_on_hanger", "pick")]
+#: The seed of every propose call here (fixed: a regression guard must be deterministic).
+SEED = 0
+
+
+@pytest.fixture(scope="module")
+def models() -> dict:
+    return {(t, s): PoseModel.load(checkpoint_path(t, s)) for t, s in CASES}
+
+
+def _random_motion(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    X = np.eye(4)
+    X[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    d = rng.normal(size=3)
+    X[:3, 3] = rng.uniform(0.1, 0.5) * d / np.linalg.norm(d)
+    return X
+
+
+def _top1(model: PoseModel, task: str, stage: str, demo) -> tuple[bool, float, float]:
+    s = demo.stage(stage)
+    proposals = model.propose(s.scene, s.grasp, num_samples=10, seed=SEED)
+    e = stage_errors(task, stage, demo, proposals.X_WG[:1])[0]
+    return e.ok, e.position, float(np.degrees(e.angle))
+
+
+@pytest.mark.parametrize("task,stage", CASES)
+def test_top1_on_a_stored_heldout_scene_is_a_valid_target(models, task: str, stage: str) -> None:
+    demo = load_demo(DATA / f"heldout_{task}.npz")
+    ok, dp, da = _top1(models[(task, stage)], task, stage, demo)
+    assert ok, f"{task}/{stage}: top-1 is {dp * 100:.2f} cm / {da:.1f} deg from a valid target"
+
+
+@pytest.mark.parametrize("task,stage", CASES)
+def test_proposals_follow_a_moved_scene(models, task: str, stage: str) -> None:
+    demo = load_demo(DATA / f"heldout_{task}.npz")
+    X = _random_motion(np.random.default_rng(7 + len(task) + len(stage)))
+    ok, dp, da = _top1(models[(task, stage)], task, stage, moved_scene(demo, X))
+    assert ok, f"{task}/{stage} moved: top-1 is {dp * 100:.2f} cm / {da:.1f} deg off"

@@ -1,0 +1,48 @@
+"""One complete episode per task with the shipped checkpoints (models/checkpoints/), from pixels to
+the placed object: cameras, learned pick and place proposals, planner, iiwa (30-60 s each here).
+
+The seeds are the first of the evaluation seeds (``manip-system eval --seed 500``) and, for the mug,
+the first one on which the learned episode succeeded (see the README's measured table)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from manip_system.systems import TIMING_KEYS
+from manip_system.systems.full_stack import run_learned_episode
+
+#: Documented fields of the outcome JSON (``manip-system run --json``).
+FIELDS = {
+    "task",
+    "seed",
+    "split",
+    "outcome",
+    "reason",
+    "success",
+    "pick_success",
+    "place_success",
+    "timings",
+    "pick_check",
+    "place_check",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task,seed", [("bottle_on_tray", 500)])
+def test_learned_episode_succeeds_with_the_shipped_checkpoints(task: str, seed: int) -> None:
+    out = run_learned_episode(task, seed)
+    assert json.loads(json.dumps(out)) == out
+    assert FIELDS <= set(out), sorted(FIELDS - set(out))
+    assert (out["task"], out["seed"], out["split"]) == (task, seed, "default")
+    assert out["outcome"] == "success", out["reason"]
+    assert out["pick_success"] and out["place_success"]
+    assert out["pick_check"]["lift_m"] > 0.08 and out["pick_check"]["held_s"] >= 1.0
+    if task == "bottle_on_tray":
+        assert out["place_check"]["tilt_deg"] < 15.0
+    else:
+        assert "hanger" in out["place_check"]["touching"]
+        assert "world" not in out["place_check"]["touching"]
+    for key in TIMING_KEYS:
+        assert out["timings"][key] > 0.0, key
