@@ -1,8 +1,8 @@
 """One complete episode per task with the shipped checkpoints (models/checkpoints/), from pixels to
 the placed object: cameras, learned pick and place proposals, planner, iiwa (30-60 s each here).
 
-The seeds are the first of the evaluation seeds (``manip-system eval --seed 500``) and, for the mug,
-the first one on which the learned episode succeeded (see the README's measured table)."""
+The seeds come from the README's evaluation (``manip-system eval --seed 500``): bottle 500, the
+first; mug 501, whose episode took 54 s (seed 500 also succeeded, but spent 295 s in planning)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ FIELDS = {
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task,seed", [("bottle_on_tray", 500)])
+@pytest.mark.parametrize("task,seed", [("bottle_on_tray", 500), ("mug_on_hanger", 501)])
 def test_learned_episode_succeeds_with_the_shipped_checkpoints(task: str, seed: int) -> None:
     out = run_learned_episode(task, seed)
     assert json.loads(json.dumps(out)) == out
