@@ -61,11 +61,14 @@ def build_planning_world(
     *,
     table_center_xy: tuple[float, float] = (0.45, 0.0),
     table_size: tuple[float, float, float] = (1.3, 1.4, 0.1),
+    free_boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = (),
 ) -> PlanningWorld:
     """Table (top at z = 0, as in the station), iiwa + WSG from ``sim.models`` and fixture boxes.
 
     Args:
         boxes: (centre [3] m, size [3] m) of each fixture box, welded to the world.
+        free_boxes: boxes left free (a floating joint each: 7 positions, 6 velocities), as a
+            loose object in a station's plant.
         table_center_xy: table centre [m].
         table_size: table box size [m].
     """
@@ -80,6 +83,11 @@ def build_planning_world(
         body = plant.AddRigidBody(f"fixture_{i}", fixtures, SpatialInertia.SolidBoxWithMass(1.0, *s))
         plant.WeldFrames(plant.world_frame(), body.body_frame(), RigidTransform(np.asarray(c, dtype=float)))
         plant.RegisterCollisionGeometry(body, RigidTransform(), Box(*s), f"fixture_{i}", CoulombFriction(1.0, 1.0))
+    loose = plant.AddModelInstance("loose") if free_boxes else None
+    for i, (c, s) in enumerate(free_boxes):
+        body = plant.AddRigidBody(f"loose_{i}", loose, SpatialInertia.SolidBoxWithMass(0.1, *s))
+        plant.RegisterCollisionGeometry(body, RigidTransform(), Box(*s), f"loose_{i}", CoulombFriction(1.0, 1.0))
+        plant.SetDefaultFloatingBaseBodyPose(body, RigidTransform(np.asarray(c, dtype=float)))
     plant.Finalize()
     plant.SetDefaultPositions(robot.iiwa, Q_START)
     return PlanningWorld(builder.Build(), plant, scene_graph, robot, fixtures)

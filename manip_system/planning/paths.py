@@ -122,7 +122,12 @@ def optimize_path(
     others = np.setdiff1d(np.arange(n), model.arm_q_index)
     lo[others] = hi[others] = qa[others]
     kto.AddPositionBounds(lo, hi)
-    v_max = np.nan_to_num(plant.GetVelocityUpperLimits(), posinf=10.0)
+    # Bounds on dq/dt, one per position: a free body in the plant (7 positions, 6 velocities) makes
+    # the plant's velocity limits the wrong size; the non-arm coordinates are held fixed anyway.
+    v_max = np.full(n, 10.0)
+    v_max[model.arm_q_index] = [
+        min(10.0, float(j.velocity_upper_limits()[0])) for j in model.arm_joints
+    ]
     kto.AddVelocityBounds(-v_max, v_max)
     kto.AddDurationConstraint(0.2, 20.0)
     zero = np.zeros(n)

@@ -52,3 +52,19 @@ def test_place_uses_trajopt_when_detours_are_off(wall_planner, monkeypatch):
         assert np.abs(checked - qi).sum(axis=1).min() < 0.05  # samples lie on the checked path
     for qi in checked:
         assert p.model.check(qi) is None
+
+
+def test_optimized_path_with_a_free_body_in_the_plant():
+    # A loose object gives the plant 7 positions but 6 velocities per free body: the velocity
+    # bounds must still be sized by positions (Drake aborted here on an all_combined scene).
+    world = build_planning_world([WALL], free_boxes=[((0.3, -0.5, 0.05), (0.04, 0.04, 0.1))])
+    plant = world.plant
+    assert plant.num_positions() == plant.num_velocities() + 1
+    p = Planner(world.collision_model())
+    qa = p.ik.solve(grasp(0.5, -0.25, 0.15), Q_START).q
+    qb = p.ik.solve(grasp(0.5, 0.25, 0.15), qa).q
+    wp = optimize_path(p.model, qa, qb)
+    assert wp is not None and wp.shape == (30, 7)
+    np.testing.assert_allclose(wp[0], qa)
+    np.testing.assert_allclose(wp[-1], qb)
+    assert check_path(p.model, wp, cloud=None, resolution=0.01).free
