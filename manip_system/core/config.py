@@ -134,3 +134,16 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     return obj
+
+
+def require_positive(config: object, *names: str) -> None:
+    """Raise ``ValueError`` naming ``Class.field`` unless each field is a finite number > 0
+    (booleans are not numbers here); for the ``__post_init__`` of frozen config dataclasses."""
+    import math
+
+    for name in names:
+        v = getattr(config, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ValueError(
+                f"{type(config).__name__}.{name} must be a finite number > 0, got {v!r}"
+            )

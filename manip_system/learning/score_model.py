@@ -41,7 +41,7 @@ from e3nn import o3
 from torch import nn
 
 from manip_system.core import types as core_types
-from manip_system.core.config import load_dataclass, to_dict
+from manip_system.core.config import load_dataclass, require_positive, to_dict
 from manip_system.learning import se3
 from manip_system.learning.encoder import (
     L_SLICE,
@@ -139,15 +139,7 @@ class ScoreModelConfig:
             raise ValueError(
                 f"ScoreModelConfig.avg_neighbors must be > 0, got {self.avg_neighbors!r}"
             )
-        for name in ("v_scale", "u_scale"):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not math.isfinite(v)
-                or v <= 0
-            ):
-                raise ValueError(f"ScoreModelConfig.{name} must be a finite number > 0, got {v!r}")
+        require_positive(self, "v_scale", "u_scale")
         if not isinstance(self.time_scaling, bool):
             raise ValueError(
                 f"ScoreModelConfig.time_scaling must be true/false, got {self.time_scaling!r}"

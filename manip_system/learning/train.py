@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from manip_system.core.config import load_dataclass, to_dict
+from manip_system.core.config import load_dataclass, require_positive, to_dict
 from manip_system.learning import diffusion
 from manip_system.learning.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from manip_system.learning.dataset import STAGES, Demo, dataset_fingerprint
@@ -114,15 +114,7 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"TrainConfig.seed must be an integer >= 0, got {self.seed!r}")
-        for name in ("lr", "lr_final"):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not math.isfinite(v)
-                or v <= 0
-            ):
-                raise ValueError(f"TrainConfig.{name} must be a finite number > 0, got {v!r}")
+        require_positive(self, "lr", "lr_final")
         if self.lr_final > self.lr:
             raise ValueError(
                 f"TrainConfig.lr_final ({self.lr_final}) must not exceed TrainConfig.lr ({self.lr})"
