@@ -70,16 +70,12 @@ def moved_scene(demo: Demo, X_NW: np.ndarray) -> Demo:
     """
     from dataclasses import replace
 
-    from manip_system.core.types import PointCloud
-
     X_NW = np.asarray(X_NW, dtype=float)
     if X_NW.shape != (4, 4) or not np.allclose(X_NW[:3, :3] @ X_NW[:3, :3].T, np.eye(3), atol=1e-9):
         raise ValueError("X_NW must be a [4, 4] rigid transform")
 
-    def move(s):
-        xyz = s.scene.xyz @ X_NW[:3, :3].T + X_NW[:3, 3]
-        scene = PointCloud(xyz=xyz, rgb=s.scene.rgb, frame="W")
-        return replace(s, scene=scene, X_WG=X_NW @ s.X_WG)
+    def move(s):  # the moved world keeps the name W
+        return replace(s, scene=s.scene.transformed(X_NW, "W"), X_WG=X_NW @ s.X_WG)
 
     truth = dict(demo.meta["truth"])
     for key in ("X_WO_pick", "X_W_target"):
