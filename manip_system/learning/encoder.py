@@ -404,6 +404,8 @@ def build_scene_graph(
     rgb: torch.Tensor,
     scale_points: tuple[int, ...],
     conv_radii: tuple[float, ...],
+    *,
+    generator: torch.Generator | None = None,
 ) -> SceneGraph:
     """Sample the nested node sets and build the radius graphs of the encoder.
 
@@ -412,6 +414,9 @@ def build_scene_graph(
         rgb: ``[N, 3]`` colours in [0, 1].
         scale_points: node counts of levels 1..L (clipped to the points available).
         conv_radii: L + 1 radii in metres (see :class:`SceneGraph`).
+        generator: if given, every level's farthest-point sampling starts at a random point
+            (training's sampling variants); otherwise the node sets are deterministic and follow
+            rigid motions of the cloud.
 
     Returns:
         The scene graph, on the device and dtype of ``xyz``.
@@ -420,7 +425,7 @@ def build_scene_graph(
     positions = [xyz - centroid]
     fps = []
     for n in scale_points:
-        idx = farthest_point_sampling(positions[-1], n)
+        idx = farthest_point_sampling(positions[-1], n, generator=generator)
         fps.append(idx)
         positions.append(positions[-1][idx])
     L = len(scale_points)

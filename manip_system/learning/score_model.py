@@ -305,10 +305,21 @@ class ScoreModel(nn.Module):
             )
         return cloud.to(self.device, self.dtype)
 
-    def prepare_scene(self, scene: PointCloud | core_types.PointCloud) -> SceneGraph:
-        """Sampling and radius graphs of a scene (no learned parts; reusable across steps)."""
+    def prepare_scene(
+        self,
+        scene: PointCloud | core_types.PointCloud,
+        *,
+        generator: torch.Generator | None = None,
+    ) -> SceneGraph:
+        """Sampling and radius graphs of a scene (no learned parts; reusable across steps).
+
+        ``generator`` randomises where farthest-point sampling starts (see
+        :func:`~manip_system.learning.encoder.build_scene_graph`); inference leaves it out.
+        """
         s = self._cloud(scene, "scene")
-        return build_scene_graph(s.xyz, s.rgb, self.config.scale_points, self.config.conv_radii)
+        return build_scene_graph(
+            s.xyz, s.rgb, self.config.scale_points, self.config.conv_radii, generator=generator
+        )
 
     def encode_scene(self, scene: PointCloud | core_types.PointCloud | SceneGraph) -> SceneEncoding:
         """Encode a scene cloud (in W, metres) once per observation.

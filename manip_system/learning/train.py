@@ -8,10 +8,14 @@ encoding is differentiable) and regresses the network's body-frame score on the 
 with the variance-weighted loss of :class:`~manip_system.learning.diffusion.NoisyBatch`.
 
 Augmentation is limited to colour jitter (per-cloud, per-channel gain and offset) and a small
-Gaussian noise on the point positions, applied to both clouds; the targets come from the clean
-demonstration. No SE(3) augmentation: the model is bi-equivariant by construction. The scene's
-sampling and radius graphs are built once per demo; position noise moves the graph's points but
-keeps its edges (a 1 mm jitter changes them negligibly).
+Gaussian noise on the point positions, applied to both clouds, and resampling of the scene: the
+targets come from the clean demonstration. No SE(3) augmentation: the model is bi-equivariant by
+construction. The scene's sampling and radius graphs are built once per demo in
+:attr:`TrainConfig.scene_variants` versions (the deterministic one inference builds, and others
+from a random subset of the points with farthest-point sampling started at a random point), and
+each step uses one at random: with a single graph per demo the model learns the node layout of 10
+scenes, which a new scene does not share. Position noise moves the graph's points but keeps its
+edges (a 1 mm jitter changes them negligibly).
 
 Checkpoints (:mod:`manip_system.learning.checkpoint`) are written every
 :attr:`TrainConfig.checkpoint_every` steps and at the end, with model, optimizer, step, generator
@@ -83,6 +87,8 @@ class TrainConfig:
         model: score-model sizes.
         color_jitter: std of the per-cloud, per-channel colour gain and offset (0 disables).
         position_noise: std of the per-point position noise [m] (0 disables).
+        scene_variants: sampling graphs built per demonstration (1 = only the deterministic one).
+        scene_keep: fraction of the scene points each extra variant keeps (drawn at random).
         grad_clip: largest gradient norm (0 disables clipping).
         ema_decay: decay of the reported moving-average loss.
         checkpoint_every: steps between checkpoints (a last one is written at the end).
@@ -100,6 +106,8 @@ class TrainConfig:
     model: ScoreModelConfig = field(default_factory=ScoreModelConfig)
     color_jitter: float = 0.03
     position_noise: float = 0.001
+    scene_variants: int = 8
+    scene_keep: float = 0.8
     grad_clip: float = 10.0
     ema_decay: float = 0.98
     checkpoint_every: int = 250
@@ -108,7 +116,9 @@ class TrainConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("steps", "checkpoint_every", "threads"):
+        if not (isinstance(self.scene_keep, (int, float)) and 0 < self.scene_keep <= 1):
+            raise ValueError(f"TrainConfig.scene_keep must be in (0, 1], got {self.scene_keep!r}")
+        for name in ("steps", "checkpoint_every", "threads", "scene_variants"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"TrainConfig.{name} must be an integer >= 1, got {v!r}")
@@ -160,12 +170,33 @@ class _DemoData:
 
     X_WG: torch.Tensor  # [4, 4] float64
     scene_xyz: torch.Tensor  # [N, 3] float64 (for corruption)
-    graph: SceneGraph
+    graphs: list[SceneGraph]  # [0] deterministic, as at inference; the rest resampled
     grasp: PointCloud
     counts: torch.Tensor  # [M] int64
 
 
-def _prepare(demo: Demo, stage: str, model: ScoreModel, cfg: TrainConfig) -> _DemoData:
+def scene_graph_variants(
+    model: ScoreModel, scene: PointCloud, n: int, keep: float, gen: torch.Generator
+) -> list[SceneGraph]:
+    """``n`` sampling graphs of one scene for training, on the model's device and dtype.
+
+    The first is :meth:`ScoreModel.prepare_scene` of the whole cloud, exactly what inference
+    builds; each other keeps a random ``keep`` fraction of the points (order preserved) and starts
+    every farthest-point sampling at a random point, so the nodes fall elsewhere on the surfaces.
+    """
+    graphs = [model.prepare_scene(scene)]
+    N = scene.xyz.shape[0]
+    n_keep = max(1, round(keep * N))
+    for _ in range(n - 1):
+        idx = torch.randperm(N, generator=gen)[:n_keep].sort().values
+        sub = PointCloud(scene.xyz[idx], scene.rgb[idx])
+        graphs.append(model.prepare_scene(sub, generator=gen))
+    return [g.to(model.device, model.dtype) for g in graphs]
+
+
+def _prepare(
+    demo: Demo, stage: str, model: ScoreModel, cfg: TrainConfig, gen: torch.Generator
+) -> _DemoData:
     s = demo.stage(stage)
     scene = PointCloud.from_numpy(s.scene, dtype=model.dtype)
     grasp = PointCloud.from_numpy(s.grasp, dtype=model.dtype, device=model.device)
@@ -173,8 +204,8 @@ def _prepare(demo: Demo, stage: str, model: ScoreModel, cfg: TrainConfig) -> _De
     scene64 = torch.as_tensor(s.scene.xyz, dtype=torch.float64)
     grasp64 = torch.as_tensor(s.grasp.xyz, dtype=torch.float64)
     counts = diffusion.contact_counts(X, scene64, grasp64, cfg.diffusion.contact_radius)
-    graph = model.prepare_scene(scene).to(model.device, model.dtype)
-    return _DemoData(X, scene64, graph, grasp, counts)
+    graphs = scene_graph_variants(model, scene, cfg.scene_variants, cfg.scene_keep, gen)
+    return _DemoData(X, scene64, graphs, grasp, counts)
 
 
 def _jitter_rgb(rgb: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
@@ -191,7 +222,10 @@ def _noise(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
 
 
 def _augment(d: _DemoData, cfg: TrainConfig, gen: torch.Generator) -> tuple[SceneGraph, PointCloud]:
-    g = d.graph
+    # no draw with a single variant, so older single-graph runs replay exactly
+    g = d.graphs[0]
+    if len(d.graphs) > 1:
+        g = d.graphs[int(torch.randint(len(d.graphs), (1,), generator=gen))]
     raw = _noise(g.positions[0], cfg.position_noise, gen)
     positions = [raw]
     for idx in g.fps:  # nested levels are subsets of the level below
@@ -301,7 +335,8 @@ def train(
         losses = [float(x) for x in ckpt.losses.tolist()]
         emas = list(ckpt.train_state.get("ema_losses", []))
         prior_wall = float(ckpt.train_state.get("wall_s", 0.0))
-    data = [_prepare(d, stage, model, cfg) for d in demos]
+    prep_gen = torch.Generator().manual_seed(cfg.seed + 1)  # independent of resume
+    data = [_prepare(d, stage, model, cfg, prep_gen) for d in demos]
     n = len(data)
     t0 = time.perf_counter()
 

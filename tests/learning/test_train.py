@@ -13,8 +13,10 @@ from manip_system.core.config import to_dict
 from manip_system.learning.checkpoint import load_checkpoint, save_checkpoint, strip_checkpoint
 from manip_system.learning.dataset import dataset_fingerprint, synthetic_demo
 from manip_system.learning.diffusion import DiffusionConfig
+from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.schedules import TrainTimeConfig
-from manip_system.learning.train import TrainConfig, config_from_dict, train
+from manip_system.learning.score_model import ScoreModel
+from manip_system.learning.train import TrainConfig, config_from_dict, scene_graph_variants, train
 
 torch.set_num_threads(1)
 
@@ -148,3 +150,30 @@ def test_learning_rate_follows_a_cosine_from_lr_to_lr_final() -> None:
     assert all(b <= a for a, b in zip(rates, rates[1:]))
     with pytest.raises(ValueError, match="lr_final"):
         TrainConfig(lr=1e-3, lr_final=2e-3)
+
+
+def test_scene_graph_variants_resample_nodes(demos: list) -> None:
+    model = ScoreModel(TINY)
+    scene = PointCloud.from_numpy(demos[0].pick.scene, dtype=model.dtype)
+    N = scene.xyz.shape[0]
+    graphs = scene_graph_variants(model, scene, 4, 0.8, torch.Generator().manual_seed(3))
+    assert len(graphs) == 4
+    ref = model.prepare_scene(scene)
+    # the first is the graph inference builds
+    for a, b in zip(graphs[0].positions, ref.positions):
+        assert torch.equal(a, b)
+    for g in graphs[1:]:
+        raw = g.positions[0] + g.centroid
+        assert raw.shape[0] == round(0.8 * N)
+        # a subset of the scene's points (up to the re-centring's rounding)
+        d = torch.cdist(raw, scene.xyz, compute_mode="donot_use_mm_for_euclid_dist").amin(1)
+        assert float(d.max()) < 1e-6
+        # level-1 nodes fall elsewhere: most are not nodes of the deterministic graph
+        moved = torch.cdist(g.positions[1] + g.centroid, ref.positions[1] + ref.centroid, compute_mode="donot_use_mm_for_euclid_dist").amin(1)
+        assert float((moved > 1e-6).float().mean()) > 0.3
+    again = scene_graph_variants(model, scene, 4, 0.8, torch.Generator().manual_seed(3))
+    assert all(torch.equal(a.positions[1], b.positions[1]) for a, b in zip(graphs, again))
+    with pytest.raises(ValueError, match="TrainConfig.scene_keep"):
+        TrainConfig(scene_keep=0.0)
+    with pytest.raises(ValueError, match="TrainConfig.scene_variants"):
+        TrainConfig(scene_variants=0)
