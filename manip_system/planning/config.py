@@ -40,6 +40,10 @@ class PlannerConfig:
             Drake's KinematicTrajectoryOptimization (fixtures only in the optimisation; then checked).
         try_flipped_place: when a place pose fails, try it turned 180° about z_G (the WSG's fingers
             are interchangeable, so it is the same grasp).
+        candidate_budget: wall-clock seconds one search over ranked candidates may spend; once
+            spent, the remaining candidates are rejected as ``time_budget`` untried (the first is
+            always tried; 0 disables). A failing candidate costs 1-30 s (IK seeds, via poses,
+            trajectory optimisation), so ten of them once took 295 s of an episode.
         seed: seed of the random IK seeds.
     """
 
@@ -65,6 +69,7 @@ class PlannerConfig:
     place_contact_zone: float = 0.105
     use_trajopt: bool = True
     try_flipped_place: bool = True
+    candidate_budget: float = 60.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -78,6 +83,7 @@ class PlannerConfig:
         non_negative = (
             "pregrasp_offset", "lift_height", "preplace_offset", "retreat_offset", "min_distance",
             "cloud_margin", "grasp_width_closed", "gripper_dwell", "lift_contact_zone", "place_contact_zone",
+            "candidate_budget",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0:

@@ -34,6 +34,7 @@ class RejectReason(enum.Enum):
     JOINT_LIMIT = "joint_limit"
     PATH_BLOCKED = "path_blocked"
     TIMING_FAILED = "timing_failed"
+    TIME_BUDGET = "time_budget"  #: not tried: the candidate budget was spent on earlier ones
 
 
 @dataclass(frozen=True)

@@ -479,6 +479,9 @@ class Planner:
         self.model.detach_object()
         rejections = []
         for i, X in enumerate(X_all):
+            if i > 0 and self.budget_spent(t0):
+                rejections.extend(self.budget_rejections(range(i, len(X_all)), t0))
+                break
             if stage == "pick":
                 out = self.plan_pick(X, q0, cloud=cloud, opening=opening)
             else:
@@ -488,6 +491,18 @@ class Planner:
                 return FilterResult(out, i, tuple(rejections), time.perf_counter() - t0)
             rejections.append(Rejection(out.reason, out.where, out.detail, out.collision, i))
         return FilterResult(None, -1, tuple(rejections), time.perf_counter() - t0)
+
+    def budget_spent(self, t0: float) -> bool:
+        """True when a candidate search started at ``time.perf_counter() == t0`` has used up
+        :attr:`PlannerConfig.candidate_budget`."""
+        budget = self.config.candidate_budget
+        return budget > 0 and time.perf_counter() - t0 > budget
+
+    def budget_rejections(self, indices, t0: float) -> list[Rejection]:
+        """``time_budget`` rejections of the untried candidates ``indices``."""
+        detail = (f"not tried: {time.perf_counter() - t0:.0f} s spent on earlier candidates "
+                  f"(candidate_budget {self.config.candidate_budget:g} s)")
+        return [Rejection(RejectReason.TIME_BUDGET, "search", detail, None, int(i)) for i in indices]
 
     def _gripper_hits_cloud(self, X_WG: np.ndarray, cloud: ObstacleCloud | None, width: float) -> str | None:
         if cloud is None or cloud.tree is None:

@@ -460,7 +460,11 @@ class Supervisor(LeafSystem):
         if hint is not None:
             hint = np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3), (len(proposals), 3))
         rejections = []
+        t0 = time.perf_counter()
         for i, X in enumerate(proposals.X_WG):
+            if i > 0 and planner.budget_spent(t0):
+                rejections.extend(planner.budget_rejections(range(i, len(proposals)), t0))
+                break
             if hint is not None:
                 approaches = [hint[i]]
             else:

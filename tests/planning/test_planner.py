@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -193,3 +195,23 @@ def test_failed_place_pose_is_retried_turned_180(planner, q_start):
     X_got = planner.model.X_WG(plan.key_pose("place").q)
     np.testing.assert_allclose(X_got[:3, 0], -X[:3, 0], atol=3e-3)  # closing axis turned, same approach
     np.testing.assert_allclose(X_got[:3, 2], X[:3, 2], atol=3e-3)
+
+
+def test_filter_stops_at_the_candidate_budget(fresh_planner):
+    scene = make_scene(11)
+    q = np.array([0.0, 0.35, 0.0, -1.65, 0.0, 1.15, 0.0])
+    config = fresh_planner.config
+    try:
+        # a budget any failing candidate overruns: only the first is tried
+        fresh_planner.config = dataclasses.replace(config, candidate_budget=1e-6)
+        res = fresh_planner.filter_candidates(scene["pick"], q, cloud_xyz_W=scene["cloud"])
+    finally:
+        fresh_planner.config = config
+    K = len(scene["pick"])
+    assert not res.success and res.index == -1
+    assert [r.index for r in res.rejections] == list(range(K))
+    assert res.rejections[0].reason is not RejectReason.TIME_BUDGET
+    assert all(r.reason is RejectReason.TIME_BUDGET for r in res.rejections[1:])
+    assert "candidate_budget" in res.rejections[1].detail
+    with pytest.raises(ValueError, match="candidate_budget"):
+        dataclasses.replace(config, candidate_budget=-1.0)
