@@ -4,7 +4,8 @@ On held-out scenes (demonstrator episodes on seeds and splits never trained on, 
 is stored with them), every proposal is compared with the nearest valid target of that scene
 (:mod:`manip_system.eval.targets`): top-1 is the fraction of scenes whose best proposal is within
 1 cm and 5 degrees of a valid target; top-10 coverage is the mean fraction of the scene's modes
-(mug rim sectors, bottle cap yaw sectors, tray quadrants; the mug place has one mode) reached by a
+(mug rim sectors, bottle cap yaw sectors, tray quadrants, the four ways a mug's handle threads
+on the peg) reached by a
 valid proposal among the top 10.
 """
 
@@ -85,7 +86,7 @@ def moved_scene(demo: Demo, X_NW: np.ndarray) -> Demo:
 
 def num_modes(task: str, stage: str) -> int:
     return {("mug_on_hanger", "pick"): 8, ("bottle_on_tray", "pick"): 4,
-            ("mug_on_hanger", "place"): 1, ("bottle_on_tray", "place"): 4}[(task, stage)]
+            ("mug_on_hanger", "place"): 4, ("bottle_on_tray", "place"): 4}[(task, stage)]
 
 
 def heldout_scenes(task: str, split: str, n: int, cache: Path, *, progress: bool = True) -> list[Demo]:

@@ -2,8 +2,9 @@
 
 Every mode counts: a pick proposal is judged against the whole family of valid grasps (mug: any rim
 azimuth away from the handle, approach tilted up to the demonstrator's limit, either finger order;
-bottle: the cap at any yaw), a place proposal against every valid release pose (mug: hung by the
-handle on the peg with the grasp it holds; bottle: upright anywhere inside the tray at any yaw).
+bottle: the cap at any yaw), a place proposal against every valid release pose (mug: its handle
+threaded on the peg, in any of the four ways the ring allows, with the grasp it holds; bottle:
+upright anywhere inside the tray at any yaw).
 Errors are (position [m], rotation [rad]) to the nearest valid target.
 """
 
@@ -79,11 +80,39 @@ def bottle_pick_error(bottle: Bottle, X_WO: np.ndarray, X_WG: np.ndarray, num_mo
     return TargetError(dp, da, int(yaw / np.pi * num_modes) % num_modes)
 
 
+#: The handle's hole is a ring: turned 180 degrees about any axis of its frame H through its
+#: centre, a mug threaded on the peg is still threaded on it (hole axis reversed, or the body on
+#: the other side), and released there it swings down and hangs. Dropped in Drake from each of the
+#: four releases (seen instances 0-4, no gripper), the mug hung on the peg 20 of 20 times
+#: (``tests/eval/test_targets.py`` repeats one instance). The demonstrator uses the first.
+HOLE_FLIPS = (np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]))
+
+
+def mug_hang_releases(mug: Mug, hanger: Hanger, X_WH: np.ndarray) -> np.ndarray:
+    """The four releases X_WO of ``mug`` threaded on the peg of ``hanger`` at ``X_WH``, ``[4, 4, 4]``:
+    the demonstrator's (:meth:`Hanger.X_O_mug_hang`) and its turns in :data:`HOLE_FLIPS`."""
+    X_WO = X_WH @ hanger.X_O_mug_hang(mug)
+    out = []
+    for F in HOLE_FLIPS:
+        T = np.eye(4)
+        T[:3, :3] = F
+        out.append(X_WO @ mug.X_OH @ T @ np.linalg.inv(mug.X_OH))
+    return np.stack(out)
+
+
 def mug_place_error(mug: Mug, hanger: Hanger, X_WH: np.ndarray, X_GO: np.ndarray, X_WG: np.ndarray) -> TargetError:
-    """Error of a release pose against hanging ``mug`` (held as ``X_GO``) on the peg of ``hanger``."""
-    X_target = X_WH @ hanger.X_O_mug_hang(mug) @ np.linalg.inv(X_GO)
-    dp = float(np.linalg.norm(X_WG[:3, 3] - X_target[:3, 3]))
-    return TargetError(dp, _angle(X_target[:3, :3].T @ X_WG[:3, :3]), 0)
+    """Error of a release pose against ``mug`` (held as ``X_GO``) threaded on the peg of ``hanger``;
+    the modes are the four :func:`mug_hang_releases` (0: the demonstrator's)."""
+    best = None
+    for mode, X_WO in enumerate(mug_hang_releases(mug, hanger, X_WH)):
+        X_target = X_WO @ np.linalg.inv(X_GO)
+        dp = float(np.linalg.norm(X_WG[:3, 3] - X_target[:3, 3]))
+        e = TargetError(dp, _angle(X_target[:3, :3].T @ X_WG[:3, :3]), mode)
+        # nearest by a combined distance: 1 cm counts as much as 5 degrees
+        d = e.position / POSITION_TOLERANCE + e.angle / ANGLE_TOLERANCE
+        if best is None or d < best[0]:
+            best = (d, e)
+    return best[1]
 
 
 def bottle_place_error(

@@ -9,6 +9,7 @@ from manip_system.eval.targets import (
     bottle_pick_error,
     bottle_place_error,
     mug_pick_error,
+    mug_hang_releases,
     mug_place_error,
 )
 from manip_system.sim.objects import Bottle, Hanger, Mug, Tray
@@ -29,6 +30,12 @@ def _rot_y(a: float) -> np.ndarray:
 
 
 FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def _rot_z4(a: float) -> np.ndarray:
+    X = np.eye(4)
+    X[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    return X
 
 
 def test_mug_rim_grasps_are_valid_everywhere_and_offsets_measured() -> None:
@@ -78,6 +85,19 @@ def test_place_errors() -> None:
     off = X_target.copy()
     off[:3, 3] += (0.0, 0.015, 0.0)
     assert mug_place_error(mug, hanger, X_WH, X_GO, off).position == pytest.approx(0.015)
+    # the four threaded releases: each is its own mode, all keep the hole on the peg
+    releases = mug_hang_releases(mug, hanger, X_WH)
+    hole = [(X @ mug.X_OH)[:3, 3] for X in releases]
+    axis = [(X @ mug.X_OH)[:3, 2] for X in releases]
+    for mode, X_WO in enumerate(releases):
+        e = mug_place_error(mug, hanger, X_WH, X_GO, X_WO @ np.linalg.inv(X_GO))
+        assert e.ok and e.mode == mode and e.position < 1e-9
+        assert np.linalg.norm(hole[mode] - hole[0]) < 1e-9
+        assert abs(abs(axis[mode] @ axis[0]) - 1.0) < 1e-9
+    # a release a quarter turn about the hole axis is none of them
+    quarter = releases[0] @ mug.X_OH @ _rot_z4(np.pi / 2) @ np.linalg.inv(mug.X_OH)
+    e = mug_place_error(mug, hanger, X_WH, X_GO, quarter @ np.linalg.inv(X_GO))
+    assert not e.ok and np.degrees(e.angle) == pytest.approx(90.0, abs=1e-6)
 
     bottle, tray = Bottle.sample(5), Tray.sample(5)
     X_WT = _pose(rng)
@@ -89,3 +109,46 @@ def test_place_errors() -> None:
     X_SO[:3, 3] = (tray.length, 0.0, 0.004)  # far outside the rim
     X_WG = X_WT @ tray.X_OS @ X_SO @ np.linalg.inv(X_GO)
     assert bottle_place_error(bottle, tray, X_WT, X_GO, X_WG).position > 0.05
+
+
+def test_every_threaded_release_hangs_in_drake() -> None:
+    """Released from each of the four threaded poses (no gripper), the mug ends on the peg."""
+    from pydrake.geometry import AddContactMaterial, AddRigidHydroelasticProperties, Box, ProximityProperties
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import (
+        AddMultibodyPlantSceneGraph,
+        ApplyMultibodyPlantConfig,
+        CoulombFriction,
+        MultibodyPlantConfig,
+    )
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from manip_system.eval.success import mug_hangs
+
+    mug, hanger = Mug.sample(2, "seen"), Hanger.sample(2, "seen")
+    X_WH = np.eye(4)
+    X_WH[0, 3] = 0.3
+    for mode, X_WO in enumerate(mug_hang_releases(mug, hanger, X_WH)):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.002)
+        ApplyMultibodyPlantConfig(
+            MultibodyPlantConfig(time_step=0.002, discrete_contact_approximation="sap",
+                                 contact_model="hydroelastic_with_fallback"), plant)
+        props = ProximityProperties()
+        AddRigidHydroelasticProperties(0.01, props)
+        AddContactMaterial(1.0, None, CoulombFriction(1.0, 1.0), props)
+        plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform([0, 0, -0.05]),
+                                        Box(1.0, 1.0, 0.1), "table", props)
+        mug_model = mug.add_to_plant(plant, "mug")
+        hanger.add_to_plant(plant, "hanger")
+        plant.Finalize()
+        simulator = Simulator(builder.Build())
+        context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+        plant.SetFreeBodyPose(context, plant.GetBodyByName("hanger"), RigidTransform(X_WH))
+        plant.SetFreeBodyPose(context, plant.GetBodyByName("mug"), RigidTransform(X_WO))
+        simulator.AdvanceTo(2.5)
+        query = plant.get_geometry_query_input_port().Eval(context)
+        check = mug_hangs(plant, context, query, mug_model, "hanger")
+        assert check.ok, (mode, check.reason)
+        assert plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("mug")).translation()[2] > 0.1
