@@ -8,8 +8,8 @@ import pytest
 from manip_system.eval.targets import (
     bottle_pick_error,
     bottle_place_error,
-    mug_pick_error,
     mug_hang_releases,
+    mug_pick_error,
     mug_place_error,
 )
 from manip_system.sim.objects import Bottle, Hanger, Mug, Tray
@@ -113,7 +113,12 @@ def test_place_errors() -> None:
 
 def test_every_threaded_release_hangs_in_drake() -> None:
     """Released from each of the four threaded poses (no gripper), the mug ends on the peg."""
-    from pydrake.geometry import AddContactMaterial, AddRigidHydroelasticProperties, Box, ProximityProperties
+    from pydrake.geometry import (
+        AddContactMaterial,
+        AddRigidHydroelasticProperties,
+        Box,
+        ProximityProperties,
+    )
     from pydrake.math import RigidTransform
     from pydrake.multibody.plant import (
         AddMultibodyPlantSceneGraph,
