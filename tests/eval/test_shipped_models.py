@@ -3,10 +3,9 @@
 Each stored scene (tests/eval/data/heldout_<task>.npz) is a demonstrator episode on a held-out seed
 (never trained on) with its ground truth; the valid targets come from that geometry
 (:mod:`manip_system.eval.targets`). The scenes were chosen as the first of the held-out default
-scenes (seeds 10000...) on which both shipped models of the task put their top-1 on a valid target
-(bottle: seed 10008; mug: seed 10001): a guard against regressions, not a measure of accuracy
-(``manip-system bench propose`` measures that). The mug's place model is not guarded: its top-1 is
-about 170 degrees off the valid hang on every held-out default scene measured (README, "Measured"). The second test moves the whole scene by a random rigid ΔX
+scenes (seeds 10000...) on which the shipped models of the task put their top-1 on a valid target
+(bottle: seed 10001; mug: seed MUGSEED): a guard against regressions, not a measure of accuracy
+(``manip-system bench propose`` measures that). The second test moves the whole scene by a random rigid ΔX
 (any rotation, up to 0.5 m): a bi-equivariant model must still put its top-1 proposal on a valid
 target of the moved scene.
 """
