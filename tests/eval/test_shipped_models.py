@@ -1,11 +1,12 @@
 """Regression guard on the shipped checkpoints (models/checkpoints/), on stored held-out scenes.
 
-Each stored scene (tests/eval/data/heldout_<task>.npz) is a demonstrator episode on a held-out seed
-(never trained on) with its ground truth; the valid targets come from that geometry
-(:mod:`manip_system.eval.targets`). The scenes were chosen as the first of the held-out default
-scenes (seeds 10000...) on which the shipped models of the task put their top-1 on a valid target
-(bottle: seed 10001; mug: seed MUGSEED): a guard against regressions, not a measure of accuracy
-(``manip-system bench propose`` measures that). The second test moves the whole scene by a random rigid ΔX
+Each stored scene (tests/eval/data/heldout_<task>[_<stage>].npz) is a demonstrator episode on a
+held-out seed (never trained on) with its ground truth; the valid targets come from that geometry
+(:mod:`manip_system.eval.targets`). The scenes were picked among the 10 held-out default scenes
+as ones on which the shipped model's top-1 is on a valid target: bottle seed 10001 (pick
+0.1 cm / 2 deg, place 0.1 cm / 4 deg), mug pick seed 10005 (0.3 cm / 2 deg), mug place seed 10004
+(0.7 cm / 2 deg, the only default scene where the mug place top-1 passes). A guard against
+regressions, not a measure of accuracy (``manip-system bench propose`` measures that). The second test moves the whole scene by a random rigid ΔX
 (any rotation, up to 0.5 m): a bi-equivariant model must still put its top-1 proposal on a valid
 target of the moved scene.
 """
@@ -26,7 +27,14 @@ torch.set_num_threads(1)
 DATA = Path(__file__).parent / "data"
 TASKS = ("bottle_on_tray", "mug_on_hanger")
 #: (task, stage) pairs the guard covers.
-CASES = [("bottle_on_tray", "pick"), ("bottle_on_tray", "place"), ("mug_on_hanger", "pick")]
+CASES = [("bottle_on_tray", "pick"), ("bottle_on_tray", "place"), ("mug_on_hanger", "pick"),
+         ("mug_on_hanger", "place")]
+#: The stored scene of each case.
+SCENES = {("mug_on_hanger", "place"): "heldout_mug_on_hanger_place.npz"}
+
+
+def _scene(task: str, stage: str):
+    return load_demo(DATA / SCENES.get((task, stage), f"heldout_{task}.npz"))
 #: The seed of every propose call here (fixed: a regression guard must be deterministic).
 SEED = 0
 
@@ -59,14 +67,13 @@ def _top1(model: PoseModel, task: str, stage: str, demo) -> tuple[bool, float, f
 
 @pytest.mark.parametrize("task,stage", CASES)
 def test_top1_on_a_stored_heldout_scene_is_a_valid_target(models, task: str, stage: str) -> None:
-    demo = load_demo(DATA / f"heldout_{task}.npz")
-    ok, dp, da = _top1(models[(task, stage)], task, stage, demo)
+    ok, dp, da = _top1(models[(task, stage)], task, stage, _scene(task, stage))
     assert ok, f"{task}/{stage}: top-1 is {dp * 100:.2f} cm / {da:.1f} deg from a valid target"
 
 
 @pytest.mark.parametrize("task,stage", CASES)
 def test_proposals_follow_a_moved_scene(models, task: str, stage: str) -> None:
-    demo = load_demo(DATA / f"heldout_{task}.npz")
+    demo = _scene(task, stage)
     X = _random_motion(np.random.default_rng(7 + len(task) + len(stage)))
     ok, dp, da = _top1(models[(task, stage)], task, stage, moved_scene(demo, X))
     assert ok, f"{task}/{stage} moved: top-1 is {dp * 100:.2f} cm / {da:.1f} deg off"
