@@ -105,6 +105,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     overrides = {"seed": args.seed, "device": args.device}
     if args.steps is not None:
         overrides["steps"] = args.steps
+    if args.scene_variants is not None:
+        overrides["scene_variants"] = args.scene_variants
     if args.device.startswith("cuda"):
         import torch
 
@@ -177,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--demos", required=True, metavar="DIR", help="folder written by `collect`")
     train.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
     train.add_argument("--steps", type=int, default=None, help="optimizer steps (default: TrainConfig)")
+    train.add_argument("--scene-variants", type=int, default=None, metavar="N",
+                       help="sampling graphs per demonstration scene (default: TrainConfig, 8; 1 = "
+                            "only the deterministic one)")
     train.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--resume", action="store_true", help="continue from --out if it exists")
