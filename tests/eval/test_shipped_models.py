@@ -1,15 +1,15 @@
 """Regression guard on the shipped checkpoints (models/checkpoints/), on stored held-out scenes.
 
-Each stored scene (tests/eval/data/heldout_<task>.npz) is a demonstrator episode on a
-held-out seed (never trained on) with its ground truth; the valid targets come from that geometry
+Each stored scene (tests/eval/data/heldout_<task>.npz) is a demonstrator episode on a held-out
+seed (never trained on) with its ground truth; the valid targets come from that geometry
 (:mod:`manip_system.eval.targets`). The scenes were picked among the 10 held-out default scenes
-as ones on which the shipped model's top-1 is on a valid target: bottle seed 10001 (pick
-0.1 cm / 2 deg, place 0.1 cm / 4 deg), mug pick seed 10005 (0.3 cm / 2 deg). The mug place model is not
-guarded: on no held-out default scene is its top-1 within 1 cm / 5 deg (1-2.5 cm, 4-14 deg off
-the nearest threaded release). A guard against
-regressions, not a measure of accuracy (``manip-system bench propose`` measures that). The second test moves the whole scene by a random rigid ΔX
-(any rotation, up to 0.5 m): a bi-equivariant model must still put its top-1 proposal on a valid
-target of the moved scene.
+as ones on which the shipped models put their top-1 on a valid target: bottle seed 10001 (pick
+0.1 cm / 2 deg, place 0.1 cm / 4 deg) and mug seed 10001 (pick). The mug place model is not
+guarded: on no held-out default scene is its top-1 within 1 cm / 5 deg (1-2.5 cm and 4-14 deg
+off the nearest threaded release). A guard against regressions, not a measure of accuracy
+(``manip-system bench propose`` measures that). The second test moves the whole scene by a
+random rigid ΔX (any rotation, up to 0.5 m): a bi-equivariant model must still put its top-1
+proposal on a valid target of the moved scene.
 """
 
 from __future__ import annotations
