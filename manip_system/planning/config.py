@@ -43,7 +43,9 @@ class PlannerConfig:
         candidate_budget: wall-clock seconds one search over ranked candidates may spend; once
             spent, the remaining candidates are rejected as ``time_budget`` untried (the first is
             always tried; 0 disables). A failing candidate costs 1-30 s (IK seeds, via poses,
-            trajectory optimisation), so ten of them once took 295 s of an episode.
+            trajectory optimisation). Learned mug episodes measured planning times of 81-295 s in
+            successes and up to 1221 s in failures; a 60 s budget turned one of those successes
+            (default seed 500) into "no feasible place", so the default is 120 s.
         seed: seed of the random IK seeds.
     """
 
@@ -69,7 +71,7 @@ class PlannerConfig:
     place_contact_zone: float = 0.105
     use_trajopt: bool = True
     try_flipped_place: bool = True
-    candidate_budget: float = 60.0
+    candidate_budget: float = 120.0
     seed: int = 0
 
     def __post_init__(self) -> None:
