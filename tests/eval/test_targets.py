@@ -113,19 +113,8 @@ def test_place_errors() -> None:
 
 def test_every_threaded_release_hangs_in_drake() -> None:
     """Released from each of the four threaded poses (no gripper), the mug ends on the peg."""
-    from pydrake.geometry import (
-        AddContactMaterial,
-        AddRigidHydroelasticProperties,
-        Box,
-        ProximityProperties,
-    )
+    from _worlds import table_world
     from pydrake.math import RigidTransform
-    from pydrake.multibody.plant import (
-        AddMultibodyPlantSceneGraph,
-        ApplyMultibodyPlantConfig,
-        CoulombFriction,
-        MultibodyPlantConfig,
-    )
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
@@ -136,15 +125,7 @@ def test_every_threaded_release_hangs_in_drake() -> None:
     X_WH[0, 3] = 0.3
     for mode, X_WO in enumerate(mug_hang_releases(mug, hanger, X_WH)):
         builder = DiagramBuilder()
-        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.002)
-        ApplyMultibodyPlantConfig(
-            MultibodyPlantConfig(time_step=0.002, discrete_contact_approximation="sap",
-                                 contact_model="hydroelastic_with_fallback"), plant)
-        props = ProximityProperties()
-        AddRigidHydroelasticProperties(0.01, props)
-        AddContactMaterial(1.0, None, CoulombFriction(1.0, 1.0), props)
-        plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform([0, 0, -0.05]),
-                                        Box(1.0, 1.0, 0.1), "table", props)
+        plant, _ = table_world(builder)
         mug_model = mug.add_to_plant(plant, "mug")
         hanger.add_to_plant(plant, "hanger")
         plant.Finalize()

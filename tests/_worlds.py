@@ -1,4 +1,4 @@
-"""Small physics worlds shared by the sim tests."""
+"""Small physics worlds shared by the sim and eval tests."""
 
 from __future__ import annotations
 
