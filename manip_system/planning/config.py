@@ -42,10 +42,11 @@ class PlannerConfig:
             are interchangeable, so it is the same grasp).
         candidate_budget: wall-clock seconds one search over ranked candidates may spend; once
             spent, the remaining candidates are rejected as ``time_budget`` untried (the first is
-            always tried; 0 disables). A failing candidate costs 1-30 s (IK seeds, via poses,
-            trajectory optimisation). Learned mug episodes measured planning times of 81-295 s in
-            successes and up to 1221 s in failures; a 60 s budget turned one of those successes
-            (default seed 500) into "no feasible place", so the default is 120 s.
+            always tried). 0 (the default) disables it. A failing candidate costs 1-30 s (IK seeds,
+            via poses, trajectory optimisation), and learned mug episodes measured planning times
+            of 81-295 s in successes and up to 1221 s in failures. A budget bounds an episode's
+            wall time but costs successes and makes outcomes depend on the machine's load: with
+            120 s, learned mug default went from 9/10 to 7/10 (seeds 500 and 509 ran out of time).
         seed: seed of the random IK seeds.
     """
 
@@ -71,7 +72,7 @@ class PlannerConfig:
     place_contact_zone: float = 0.105
     use_trajopt: bool = True
     try_flipped_place: bool = True
-    candidate_budget: float = 120.0
+    candidate_budget: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
