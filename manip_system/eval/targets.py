@@ -103,9 +103,10 @@ def mug_hang_releases(mug: Mug, hanger: Hanger, X_WH: np.ndarray) -> np.ndarray:
 def mug_place_error(mug: Mug, hanger: Hanger, X_WH: np.ndarray, X_GO: np.ndarray, X_WG: np.ndarray) -> TargetError:
     """Error of a release pose against ``mug`` (held as ``X_GO``) threaded on the peg of ``hanger``;
     the modes are the four :func:`mug_hang_releases` (0: the demonstrator's)."""
+    X_OG = np.linalg.inv(X_GO)
     best = None
     for mode, X_WO in enumerate(mug_hang_releases(mug, hanger, X_WH)):
-        X_target = X_WO @ np.linalg.inv(X_GO)
+        X_target = X_WO @ X_OG
         dp = float(np.linalg.norm(X_WG[:3, 3] - X_target[:3, 3]))
         e = TargetError(dp, _angle(X_target[:3, :3].T @ X_WG[:3, :3]), mode)
         # nearest by a combined distance: 1 cm counts as much as 5 degrees

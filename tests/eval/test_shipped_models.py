@@ -26,12 +26,11 @@ from manip_system.learning.pose_model import PoseModel
 
 torch.set_num_threads(1)
 DATA = Path(__file__).parent / "data"
-TASKS = ("bottle_on_tray", "mug_on_hanger")
 #: (task, stage) pairs the guard covers.
 CASES = [("bottle_on_tray", "pick"), ("bottle_on_tray", "place"), ("mug_on_hanger", "pick")]
 
 
-def _scene(task: str, stage: str):
+def _scene(task: str):
     return load_demo(DATA / f"heldout_{task}.npz")
 #: The seed of every propose call here (fixed: a regression guard must be deterministic).
 SEED = 0
@@ -65,13 +64,13 @@ def _top1(model: PoseModel, task: str, stage: str, demo) -> tuple[bool, float, f
 
 @pytest.mark.parametrize("task,stage", CASES)
 def test_top1_on_a_stored_heldout_scene_is_a_valid_target(models, task: str, stage: str) -> None:
-    ok, dp, da = _top1(models[(task, stage)], task, stage, _scene(task, stage))
+    ok, dp, da = _top1(models[(task, stage)], task, stage, _scene(task))
     assert ok, f"{task}/{stage}: top-1 is {dp * 100:.2f} cm / {da:.1f} deg from a valid target"
 
 
 @pytest.mark.parametrize("task,stage", CASES)
 def test_proposals_follow_a_moved_scene(models, task: str, stage: str) -> None:
-    demo = _scene(task, stage)
+    demo = _scene(task)
     X = _random_motion(np.random.default_rng(7 + len(task) + len(stage)))
     ok, dp, da = _top1(models[(task, stage)], task, stage, moved_scene(demo, X))
     assert ok, f"{task}/{stage} moved: top-1 is {dp * 100:.2f} cm / {da:.1f} deg off"
