@@ -30,7 +30,14 @@ from manip_system.core import types as core_types
 from manip_system.learning import se3
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.pose_model import PoseModel, _check_cloud
-from manip_system.learning.sampler import contact_gaps, initial_poses, langevin, rank, sample_poses
+from manip_system.learning.sampler import (
+    contact_gaps,
+    initial_poses,
+    langevin,
+    rank,
+    sample_poses,
+    score_residual,
+)
 from manip_system.learning.score_model import ScoreModel
 
 
@@ -236,7 +243,8 @@ def propose_moved(
     X0 = torch.as_tensor(D) @ initial_poses(original.xyz, P, cfg.init_margin, gen)
     X, s_w, s_v = langevin(m, enc, genc, X0, cfg, model.kernel, gen, scene_xyz=moved.xyz, grasp_xyz=g.xyz)
     gaps = contact_gaps(X, moved.xyz, g.xyz) if cfg.max_contact_gap > 0 else None
-    idx, scores, info = rank(X, s_w, s_v, cfg.t_end, int(num_samples), cfg, gaps)
+    res = score_residual(s_w, s_v, cfg.t_end, model.kernel)
+    idx, scores, info = rank(X, res, int(num_samples), cfg, gaps)
     info.update(index=idx.tolist())
     return core_types.PoseProposals(X_WG=X[idx].numpy(), scores=scores.numpy(), stage=model.stage, info=info)
 

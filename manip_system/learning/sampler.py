@@ -31,15 +31,21 @@ large λ drift away from the scene (measured: λ = 0.05 over 500 steps leaves mo
 away, λ = 0.01 keeps them), which is why FULL uses λ = 0.01. :func:`compare_samplers` measures one
 schedule against the other; against an exact score both find every mode (tests).
 
-Ranking. The ranking score of a sample is the density of its cluster: the fraction of all samples
-within ``cluster_translation`` (1 cm) and ``cluster_rotation_deg`` (5°) of it (itself included),
-plus a tie-breaker below one sample's share, ``1e-3 / (1 + r)``, where r is the variance-weighted
-magnitude of the final score ``√t (|s_ω|² + (0.01 m · |s_v|)²)^{1/2}`` (a sample at a mode has a
-small score). Samples are then taken greedily by that score, skipping any within the cluster
-tolerance of one already taken (one representative per mode); when fewer than K modes exist, the
-skipped samples follow with their score minus 1 (so scores ≤ 0 mark duplicates of a better one).
-Samples whose grasp cloud stays farther than :attr:`SamplerConfig.max_contact_gap` from the scene
-cloud (:func:`contact_gaps`; lost samples floating off the scene) lose 2 more and rank last.
+Ranking. A sample's ranking score is the density of its cluster, the fraction ``f`` of all
+samples within ``cluster_translation`` (1 cm) and ``cluster_rotation_deg`` (5°) of it (itself
+included), plus a bonus for a small final score: with ``r`` the sample's score residual
+(:func:`score_residual`, ``√(2ε(t)) |s_ω| + σ(t) |s_v|`` at the last time, about 0 at a mode of the
+learned density) and ``ρ = r / median(r)`` over the samples near the scene, the score is
+``(f + w · (c − min(ρ, c))) / (1 + w · c)`` in (0, 1], ``w`` = :attr:`SamplerConfig.residual_weight`
+and ``c`` = :attr:`SamplerConfig.residual_cap`. Density alone prefers tight clusters on spurious
+modes over a valid family spread along a continuous degree of freedom (a bottle's cap grasped at any
+yaw); the residual bonus moved 8 of 210 held-out top-1 choices from wrong to right and none the
+other way (shipped checkpoints, 4 models, 5 splits, 2 seeds; README). Samples are then taken
+greedily by that score, skipping any within the cluster tolerance of one already taken (one
+representative per mode); when fewer than K modes exist, the skipped samples follow with their score
+minus 1 (so scores ≤ 0 mark duplicates of a better one). Samples whose grasp cloud stays farther
+than :attr:`SamplerConfig.max_contact_gap` from the scene cloud (:func:`contact_gaps`; lost samples
+floating off the scene) lose 2 more and rank last.
 """
 
 from __future__ import annotations
@@ -99,6 +105,8 @@ class SamplerConfig:
         max_translation_steps: clip on the translational drift per step, in units of σ(t).
         cluster_translation: ranking cluster radius in translation [m].
         cluster_rotation_deg: ranking cluster radius in rotation [degrees].
+        residual_weight: weight w of the ranking's small-residual bonus (0 = density only).
+        residual_cap: cap c on the relative residual ρ in that bonus (ρ above it earns nothing).
         max_contact_gap: ranking demotes a sample whose grasp cloud, placed at the sample, comes
             no closer than this to the scene cloud [m] (0 disables): every demonstrated pose has
             its gripper or held object within 1-3.5 cm of the scene, while lost samples float
@@ -124,6 +132,8 @@ class SamplerConfig:
     max_translation_steps: float = 3.0
     cluster_translation: float = 0.01
     cluster_rotation_deg: float = 5.0
+    residual_weight: float = 0.1
+    residual_cap: float = 3.0
     max_contact_gap: float = 0.06
     reference: Literal["contact", "origin"] = "contact"
     contact_radius: float = 0.03
@@ -148,11 +158,13 @@ class SamplerConfig:
             "max_translation_steps",
             "cluster_translation",
             "cluster_rotation_deg",
+            "residual_weight",
+            "residual_cap",
             "max_contact_gap",
         ):
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            zero_ok = ("noise_scale", "init_margin", "max_contact_gap")
+            zero_ok = ("noise_scale", "init_margin", "max_contact_gap", "residual_weight")
             if not ok or v < 0 or (v == 0 and name not in zero_ok):
                 raise ValueError(f"SamplerConfig.{name} must be a finite number > 0, got {v!r}")
         if self.reference not in ("contact", "origin"):
@@ -402,22 +414,29 @@ def contact_gaps(X: Tensor, scene_xyz: Tensor, grasp_xyz: Tensor, max_points: in
     return torch.as_tensor(d, dtype=torch.float64).reshape(X.shape[0], -1).amin(1)
 
 
+def score_residual(s_omega: Tensor, s_v: Tensor, t: float, kernel: KernelConfig) -> Tensor:
+    """``[P]`` variance-weighted size of scores ``s_omega, s_v [P, 3]`` at time t,
+    ``√(2ε(t)) |s_ω| + σ(t) |s_v|``: dimensionless, about 0 at a mode of the learned density and
+    of order 1 one kernel spread away from one."""
+    tt = torch.tensor(float(t), dtype=torch.float64)
+    a_w, a_v = math.sqrt(2 * float(kernel.eps(tt))), float(kernel.sigma(tt))
+    return a_w * s_omega.to(torch.float64).norm(dim=-1) + a_v * s_v.to(torch.float64).norm(dim=-1)
+
+
 def rank(
     X: Tensor,
-    s_omega: Tensor,
-    s_v: Tensor,
-    t_end: float,
+    residual: Tensor,
     k: int,
     config: SamplerConfig,
     gaps: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
-    """Rank samples by cluster density (see the module docstring) and keep ``k``.
+    """Rank samples by cluster density and score residual (see the module docstring); keep ``k``.
 
     Args:
-        X: ``[P, 4, 4]`` samples (float64); s_omega, s_v: ``[P, 3]`` their last scores.
-        t_end: the time of the last score.
+        X: ``[P, 4, 4]`` samples (float64).
+        residual: ``[P]`` their :func:`score_residual` at the last time.
         k: candidates to return (<= P).
-        config: cluster tolerances and :attr:`SamplerConfig.max_contact_gap`.
+        config: cluster tolerances, residual bonus and :attr:`SamplerConfig.max_contact_gap`.
         gaps: optional ``[P]`` :func:`contact_gaps` [m]; samples beyond the gap limit rank after
             every sample within it (their score minus 2).
 
@@ -428,12 +447,18 @@ def rank(
     P = X.shape[0]
     if not 1 <= k <= P:
         raise ValueError(f"k must be in [1, {P}], got {k}")
+    if tuple(residual.shape) != (P,):
+        raise ValueError(f"residual must be [{P}] like X, got {tuple(residual.shape)}")
     close = pairwise_close(X, config.cluster_translation, math.radians(config.cluster_rotation_deg))
     frac = close.sum(1).to(torch.float64) / P
-    r = math.sqrt(t_end) * torch.sqrt((s_omega**2).sum(-1) + (0.01**2) * (s_v**2).sum(-1))
-    score = frac + 1e-3 / (1 + r)
+    far = torch.zeros(P, dtype=torch.bool)
     if gaps is not None and config.max_contact_gap > 0:
-        score = score - 2.0 * (gaps.to(score) > config.max_contact_gap).to(score)
+        far = gaps.to(torch.float64) > config.max_contact_gap
+    r = residual.to(torch.float64)
+    med = float(r[~far].median()) if bool((~far).any()) else float(r.median())
+    rho = (r / med if med > 0 else torch.zeros_like(r)).clamp(max=config.residual_cap)
+    w, c = config.residual_weight, config.residual_cap
+    score = (frac + w * (c - rho)) / (1 + w * c) - 2.0 * far.to(torch.float64)
     order = torch.argsort(score, descending=True, stable=True).tolist()
     taken: list[int] = []
     skipped: list[int] = []
@@ -498,7 +523,8 @@ def sample_poses(
         trajectory=trajectory,
     )
     gaps = contact_gaps(X, scene.xyz, grasp.xyz) if config.max_contact_gap > 0 else None
-    idx, scores, info = rank(X, s_w, s_v, config.t_end, int(k), config, gaps)
+    res = score_residual(s_w, s_v, config.t_end, kernel)
+    idx, scores, info = rank(X, res, int(k), config, gaps)
     t2 = time.perf_counter()
     info.update(
         num_particles=P,

@@ -22,6 +22,7 @@ from manip_system.learning.sampler import (
     langevin,
     rank,
     sample_poses,
+    score_residual,
 )
 from manip_system.learning.schedules import SamplerStage
 
@@ -118,7 +119,8 @@ def _cluster(
     return center @ se3.se3_exp(xi)
 
 
-def test_rank_orders_by_density_and_one_per_mode() -> None:
+def _three_clusters() -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """10 samples: clusters of 3, 6 and 1 around random poses."""
     g = torch.Generator().manual_seed(0)
     centers = [
         se3.make_pose(
@@ -130,29 +132,70 @@ def test_rank_orders_by_density_and_one_per_mode() -> None:
     X = torch.cat(
         [_cluster(centers[0], 3, g), _cluster(centers[1], 6, g), _cluster(centers[2], 1, g)]
     )
-    s = torch.zeros(10, 3, dtype=torch.float64)
-    idx, scores, info = rank(X, s, s, 0.01, 5, SamplerConfig())
+    return X, centers
+
+
+def test_rank_orders_by_density_and_one_per_mode() -> None:
+    X, centers = _three_clusters()
+    zero = torch.zeros(10, dtype=torch.float64)
+    cfg = SamplerConfig()
+    idx, scores, info = rank(X, zero, 5, cfg)
     assert info["distinct"] == 3
     chosen = X[idx]
     for i, c in enumerate([centers[1], centers[0], centers[2]]):  # 6, 3 then 1 members
         assert accuracy(chosen[i : i + 1].numpy(), c[None].numpy(), 0.02, 3.0)[0]
-    assert scores.tolist()[:3] == pytest.approx([0.6 + 1e-3, 0.3 + 1e-3, 0.1 + 1e-3])
+    # zero residuals: every sample earns the full bonus w·c, normalised by 1 + w·c
+    wc = cfg.residual_weight * cfg.residual_cap
+    expected = [(f + wc) / (1 + wc) for f in (0.6, 0.3, 0.1)]
+    assert scores.tolist()[:3] == pytest.approx(expected)
     assert bool((scores[3:] < 0).all()) and bool((scores[:-1] >= scores[1:]).all())
-    # ties in density are broken by the smaller final score
-    s_w = torch.zeros(10, 3, dtype=torch.float64)
-    s_w[3:9, 0] = torch.arange(6, dtype=torch.float64)  # the 6-cluster: member 3 has |s| = 0
-    idx, _, _ = rank(X, s_w, s, 0.01, 1, SamplerConfig())
+    # within a cluster, the sample with the smallest residual represents it
+    res = torch.ones(10, dtype=torch.float64)
+    res[3:9] = torch.arange(6, dtype=torch.float64) + 1
+    res[3] = 0.0
+    idx, _, _ = rank(X, res, 1, cfg)
     assert int(idx[0]) == 3
     with pytest.raises(ValueError, match="k must be in"):
-        rank(X, s, s, 0.01, 11, SamplerConfig())
+        rank(X, zero, 11, cfg)
+    with pytest.raises(ValueError, match="residual must be"):
+        rank(X, zero[:9], 5, cfg)
     # samples off the scene (contact gap above the limit) rank after every sample within it,
     # even the densest cluster; scores stay non-increasing
     gaps = torch.full((10,), 0.02, dtype=torch.float64)
     gaps[3:9] = 0.5  # the 6-cluster floats off the scene
-    idx, scores, info = rank(X, s, s, 0.01, 10, SamplerConfig(), gaps)
+    idx, scores, info = rank(X, zero, 10, cfg, gaps)
     assert set(idx[:4].tolist()) == {0, 1, 2, 9} and set(idx[4:].tolist()) == set(range(3, 9))
     assert bool((scores[:-1] >= scores[1:]).all()) and bool((scores[4:] < -1).all())
     assert info["within_contact_gap"] == 4
+
+
+def test_rank_residual_bonus_outweighs_a_small_density_lead() -> None:
+    """A cluster one sample larger but sitting off a mode (large residual) ranks below a cluster
+    at a mode; a much denser cluster still wins, and weight 0 ranks by density alone."""
+    X, _ = _three_clusters()  # clusters: 0-2 (3 samples), 3-8 (6), 9 (1)
+    res = torch.ones(10, dtype=torch.float64)
+    res[0:3] = 10.0  # the 3-cluster: residual above the cap
+    res[9] = 0.0  # the single sample: at a mode
+    cfg = SamplerConfig()
+    idx, scores, _ = rank(X, res, 3, cfg)
+    # ρ = r / median = r: the 6-cluster earns w·(c - 1), the 3-cluster nothing, the single w·c
+    assert int(idx[0]) in range(3, 9)
+    assert int(idx[1]) == 9 and int(idx[2]) in range(3)
+    w, c = cfg.residual_weight, cfg.residual_cap
+    assert scores.tolist() == pytest.approx(
+        [(0.6 + w * (c - 1)) / (1 + w * c), (0.1 + w * c) / (1 + w * c), 0.3 / (1 + w * c)]
+    )
+    idx, _, _ = rank(X, res, 3, SamplerConfig(residual_weight=0.0))
+    assert int(idx[1]) in range(3) and int(idx[2]) == 9
+
+
+def test_score_residual_weights_rotation_and_translation_by_the_kernel() -> None:
+    s_w = torch.tensor([[3.0, 0.0, 4.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    s_v = torch.tensor([[0.0, 0.0, 0.0], [0.0, 2.0, 0.0]], dtype=torch.float64)
+    t = torch.tensor(0.01, dtype=torch.float64)
+    r = score_residual(s_w, s_v, 0.01, KERNEL)
+    expected = [5.0 * math.sqrt(2 * float(KERNEL.eps(t))), 2.0 * float(KERNEL.sigma(t))]
+    assert r.tolist() == pytest.approx(expected, rel=1e-12)
 
 
 def test_contact_gaps() -> None:
