@@ -23,6 +23,10 @@ class PlannerConfig:
         cloud_margin: clearance [m] required between robot spheres and scene-cloud points.
         cloud_voxel: voxel size [m] the scene cloud is downsampled to for checking.
         num_seeds: IK attempts per key pose (the current configuration first, then fixed seeds).
+        ik_major_iterations: SNOPT's major iteration limit for one IK solve. Feasible solves here
+            converge in well under 100; with SNOPT's default (1000) a place pose the arm cannot
+            take without touching a fixture ran the minimum-distance solve to that limit, 2.6 s
+            a solve, and one learned mug episode spent 473 s planning to reject 10 candidates.
         check_resolution: largest end-effector motion [m] between collision-checked configurations.
         speed_fraction: fraction of the velocity limits used by the time parameterisation
             (acceleration limits are scaled by its square). 0.4 keeps the station's gripper tracking
@@ -61,6 +65,7 @@ class PlannerConfig:
     cloud_margin: float = 0.005
     cloud_voxel: float = 0.01
     num_seeds: int = 4
+    ik_major_iterations: int = 100
     check_resolution: float = 0.01
     speed_fraction: float = 0.4
     grasp_width_open: float = 0.107
@@ -95,6 +100,10 @@ class PlannerConfig:
             raise ValueError(f"PlannerConfig.speed_fraction must be in (0, 1], got {self.speed_fraction}")
         if self.num_seeds < 1:
             raise ValueError(f"PlannerConfig.num_seeds must be >= 1, got {self.num_seeds}")
+        if isinstance(self.ik_major_iterations, bool) or not isinstance(self.ik_major_iterations, int) \
+                or self.ik_major_iterations < 1:
+            raise ValueError(
+                f"PlannerConfig.ik_major_iterations must be an integer >= 1, got {self.ik_major_iterations!r}")
         if self.place_approach not in ("world_z", "gripper_z"):
             raise ValueError(f"PlannerConfig.place_approach must be 'world_z' or 'gripper_z', got {self.place_approach!r}")
         if self.grasp_width_closed >= self.grasp_width_open:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.inverse_kinematics import InverseKinematics
-from pydrake.solvers import SnoptSolver, Solve
+from pydrake.solvers import SnoptSolver, Solve, SolverOptions
 
 from manip_system.planning.collision import Collision, CollisionModel, ObstacleCloud
 from manip_system.planning.poses import validate_pose
@@ -75,6 +75,8 @@ class IkSolver:
         self.config = model.config
         plant = model.plant
         self._solver = SnoptSolver() if SnoptSolver().available() else None
+        self._options = SolverOptions()
+        self._options.SetOption(SnoptSolver.id(), "Major iterations limit", int(self.config.ik_major_iterations))
         rng = np.random.default_rng(model.config.seed if rng_seed is None else rng_seed)
         span = 0.6 * np.minimum(-model.q_lower, model.q_upper)
         self._random_seeds = rng.uniform(-span, span, size=(16, 7))
@@ -121,7 +123,7 @@ class IkSolver:
         q0 = self._q_fixed.copy()
         q0[self.model.arm_q_index] = seed
         prog = ik.prog()
-        result = self._solver.Solve(prog, q0) if self._solver else Solve(prog, q0)
+        result = self._solver.Solve(prog, q0, self._options) if self._solver else Solve(prog, q0)
         if not result.is_success():
             return None
         return result.GetSolution(ik.q())[self.model.arm_q_index]

@@ -73,3 +73,24 @@ def test_bad_poses_raise_clear_errors(fresh_planner, q_start, bad, match):
 def test_bad_nominal_configuration_raises(fresh_planner):
     with pytest.raises(ValueError, match="q_nominal"):
         fresh_planner.ik.solve(grasp(0.5, 0.0, 0.1), np.full(7, np.nan))
+
+
+def test_ik_major_iteration_limit_is_applied(world, q_start):
+    """One SNOPT major iteration cannot carry the arm to a pose far from every seed; the default
+    limit does, and the same solver is then within 1 mm."""
+    from manip_system.planning.config import PlannerConfig
+    from manip_system.planning.planner import Planner
+
+    X = grasp(0.45, 0.15, 0.25, -1.0)
+    capped = Planner(world.collision_model(PlannerConfig(ik_major_iterations=1)))
+    assert not capped.ik.solve(X, q_start).success
+    res = Planner(world.collision_model(PlannerConfig())).ik.solve(X, q_start)
+    assert res.success and res.position_error < 1e-3
+
+
+@pytest.mark.parametrize("bad", [0, -5, 2.5, True])
+def test_ik_major_iterations_must_be_a_positive_integer(bad):
+    from manip_system.planning.config import PlannerConfig
+
+    with pytest.raises(ValueError, match="ik_major_iterations"):
+        PlannerConfig(ik_major_iterations=bad)
