@@ -46,11 +46,11 @@ class PlannerConfig:
             are interchangeable, so it is the same grasp).
         candidate_budget: wall-clock seconds one search over ranked candidates may spend; once
             spent, the remaining candidates are rejected as ``time_budget`` untried (the first is
-            always tried). 0 (the default) disables it. A failing candidate costs 1-30 s (IK seeds,
-            via poses, trajectory optimisation), and learned mug episodes measured planning times
-            of 81-295 s in successes and up to 1221 s in failures. A budget bounds an episode's
-            wall time but costs successes and makes outcomes depend on the machine's load: with
-            120 s, learned mug default went from 9/10 to 7/10 (seeds 500 and 509 ran out of time).
+            always tried). 0 (the default) disables it. Before ``ik_major_iterations`` capped the
+            IK solves, learned mug episodes spent up to 1221 s planning, and a 120 s budget turned
+            learned mug default from 9/10 to 7/10; with the cap, the same ten episodes planned in at
+            most 39 s (median 6 s) without a budget. A budget bounds an episode's wall time but
+            costs successes and makes outcomes depend on the machine's load.
         seed: seed of the random IK seeds.
     """
 
