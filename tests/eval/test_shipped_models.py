@@ -28,12 +28,13 @@ torch.set_num_threads(1)
 DATA = Path(__file__).parent / "data"
 #: (task, stage) pairs the guard covers.
 CASES = [("bottle_on_tray", "pick"), ("bottle_on_tray", "place"), ("mug_on_hanger", "pick")]
+#: The seed of every propose call here (fixed: a regression guard must be deterministic).
+SEED = 0
 
 
 def _scene(task: str):
+    """The stored held-out scene of ``task``."""
     return load_demo(DATA / f"heldout_{task}.npz")
-#: The seed of every propose call here (fixed: a regression guard must be deterministic).
-SEED = 0
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from manip_system.planning.benchmark import grasp_at as grasp
+from manip_system.planning.config import PlannerConfig
 from manip_system.planning.ik import RejectReason
+from manip_system.planning.planner import Planner
 
 
 def _tilted(x: float, y: float, z: float, angle: float) -> np.ndarray:
@@ -78,9 +80,6 @@ def test_bad_nominal_configuration_raises(fresh_planner):
 def test_ik_major_iteration_limit_is_applied(world, q_start):
     """One SNOPT major iteration cannot carry the arm to a pose far from every seed; the default
     limit does, and the same solver is then within 1 mm."""
-    from manip_system.planning.config import PlannerConfig
-    from manip_system.planning.planner import Planner
-
     X = grasp(0.45, 0.15, 0.25, -1.0)
     capped = Planner(world.collision_model(PlannerConfig(ik_major_iterations=1)))
     assert not capped.ik.solve(X, q_start).success
@@ -90,7 +89,5 @@ def test_ik_major_iteration_limit_is_applied(world, q_start):
 
 @pytest.mark.parametrize("bad", [0, -5, 2.5, True])
 def test_ik_major_iterations_must_be_a_positive_integer(bad):
-    from manip_system.planning.config import PlannerConfig
-
     with pytest.raises(ValueError, match="ik_major_iterations"):
         PlannerConfig(ik_major_iterations=bad)
