@@ -14,7 +14,11 @@ classes, no code). Its top-level dict (format ``manip_system.PoseCheckpoint`` ve
 - ``optimizer`` (Adam ``state_dict``), ``rng`` (the training generator's ``ByteTensor`` state),
   ``losses`` (``[step]`` float64 per-step losses) and ``train_state_json`` (moving-average loss,
   accumulated wall time) for resuming; ``optimizer`` and ``rng`` may be absent in a shipped
-  (inference-only) checkpoint, see :func:`strip_checkpoint`.
+  (inference-only) checkpoint, see :func:`strip_checkpoint`;
+- ``templates`` (optional): the demonstration templates of the final model
+  (:meth:`~manip_system.learning.templates.DemoTemplates.state`: ``points``, ``weights``,
+  ``descriptors``, ``time``), which the ranking's template-energy bonus uses; a file without them
+  loads and ranks without that bonus.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ class Checkpoint:
         rng: training generator state, or None.
         losses: ``[step]`` per-step training losses (float64).
         train_state: JSON-ready extras (``ema_loss``, ``wall_s``).
+        templates: demonstration templates as plain tensors, or None.
     """
 
     task: str
@@ -57,6 +62,7 @@ class Checkpoint:
     rng: torch.Tensor | None = None
     losses: torch.Tensor = field(default_factory=lambda: torch.zeros(0))
     train_state: dict = field(default_factory=dict)
+    templates: dict[str, torch.Tensor] | None = None
 
 
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> None:
@@ -79,6 +85,8 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> None:
         payload["optimizer"] = ckpt.optimizer
     if ckpt.rng is not None:
         payload["rng"] = ckpt.rng.cpu()
+    if ckpt.templates is not None:
+        payload["templates"] = {k: v.detach().cpu().contiguous() for k, v in ckpt.templates.items()}
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)
@@ -116,6 +124,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
             rng=data.get("rng"),
             losses=data.get("losses", torch.zeros(0)),
             train_state=json.loads(data.get("train_state_json", "{}")),
+            templates=data.get("templates"),
         )
     except (KeyError, TypeError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: incomplete checkpoint ({type(e).__name__}: {e})") from e

@@ -30,14 +30,7 @@ from manip_system.core import types as core_types
 from manip_system.learning import se3
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.pose_model import PoseModel, _check_cloud
-from manip_system.learning.sampler import (
-    contact_gaps,
-    initial_poses,
-    langevin,
-    rank,
-    sample_poses,
-    score_residual,
-)
+from manip_system.learning.sampler import initial_poses, langevin, rank_samples, sample_poses
 from manip_system.learning.score_model import ScoreModel
 
 
@@ -212,7 +205,7 @@ def denoising_paths(
     path: list[torch.Tensor] = []
     X, scores, info = sample_poses(
         m, _torch_cloud(scene, m, "scene", "W"), _torch_cloud(grasp, m, "grasp", "G"), int(num_samples),
-        model.sampler, model.kernel, int(seed), trajectory=path)
+        model.sampler, model.kernel, int(seed), trajectory=path, templates=model.templates)
     props = core_types.PoseProposals(X_WG=X, scores=scores, stage=model.stage, info=info)
     return Denoising(props, torch.stack(path).numpy(), np.asarray(info["index"]))
 
@@ -242,9 +235,9 @@ def propose_moved(
         enc, genc = m.encode_scene(moved), m.encode_grasp(g)
     X0 = torch.as_tensor(D) @ initial_poses(original.xyz, P, cfg.init_margin, gen)
     X, s_w, s_v = langevin(m, enc, genc, X0, cfg, model.kernel, gen, scene_xyz=moved.xyz, grasp_xyz=g.xyz)
-    gaps = contact_gaps(X, moved.xyz, g.xyz) if cfg.max_contact_gap > 0 else None
-    res = score_residual(s_w, s_v, cfg.t_end, model.kernel)
-    idx, scores, info = rank(X, res, int(num_samples), cfg, gaps)
+    idx, scores, info = rank_samples(
+        m, enc, X, s_w, s_v, moved.xyz, g.xyz, int(num_samples), cfg, model.kernel, model.templates
+    )
     info.update(index=idx.tolist())
     return core_types.PoseProposals(X_WG=X[idx].numpy(), scores=scores.numpy(), stage=model.stage, info=info)
 

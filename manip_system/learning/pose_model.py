@@ -27,6 +27,7 @@ from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.sampler import FAST, SamplerConfig, ScoreFunction, sample_poses
 from manip_system.learning.score_model import ScoreModel
+from manip_system.learning.templates import DemoTemplates
 from manip_system.learning.train import config_from_dict
 
 
@@ -63,6 +64,8 @@ class PoseModel:
         kernel: the diffusion kernel the model was trained with.
         sampler: the sampler settings (default :data:`~manip_system.learning.sampler.FAST`).
         info: JSON-ready facts about the model (checkpoint path, step, fingerprint, ...).
+        templates: demonstration templates (:mod:`~manip_system.learning.templates`) for the
+            ranking's template-energy bonus, or None (ranking without it).
     """
 
     def __init__(
@@ -74,6 +77,7 @@ class PoseModel:
         kernel: KernelConfig | None = None,
         sampler: SamplerConfig = FAST,
         info: dict | None = None,
+        templates: DemoTemplates | None = None,
     ) -> None:
         if stage not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
@@ -84,6 +88,9 @@ class PoseModel:
         self.task = task
         self.kernel = kernel or KernelConfig()
         self.sampler = sampler
+        if templates is not None and not isinstance(templates, DemoTemplates):
+            raise ValueError(f"templates must be DemoTemplates or None, got {type(templates).__name__}")
+        self.templates = templates
         self.info = dict(info or {})
 
     @classmethod
@@ -117,11 +124,18 @@ class PoseModel:
         except RuntimeError as e:
             raise ValueError(f"{path}: weights do not fit the saved model config: {e}") from e
         model.to(device).eval()
+        templates = None
+        if ckpt.templates is not None:
+            try:
+                templates = DemoTemplates.from_state(ckpt.templates)
+            except ValueError as e:
+                raise ValueError(f"{path}: templates do not load: {e}") from e
         info = {
             "checkpoint": str(path),
             "step": ckpt.step,
             "fingerprint": ckpt.fingerprint,
             "final_loss": (ckpt.train_state.get("ema_losses") or [None])[-1],
+            "templates": len(templates) if templates is not None else 0,
         }
         return cls(
             model,
@@ -130,6 +144,7 @@ class PoseModel:
             kernel=cfg.diffusion.kernel,
             sampler=sampler,
             info=info,
+            templates=templates,
         )
 
     @property
@@ -145,6 +160,7 @@ class PoseModel:
             kernel=self.kernel,
             sampler=sampler,
             info=self.info,
+            templates=self.templates,
         )
 
     def propose(
@@ -185,7 +201,14 @@ class PoseModel:
         scene_t = PointCloud.from_numpy(scene, dtype=dtype, device=device)
         grasp_t = PointCloud.from_numpy(grasp, dtype=dtype, device=device)
         X, scores, info = sample_poses(
-            self.model, scene_t, grasp_t, int(num_samples), self.sampler, self.kernel, int(seed)
+            self.model,
+            scene_t,
+            grasp_t,
+            int(num_samples),
+            self.sampler,
+            self.kernel,
+            int(seed),
+            templates=self.templates,
         )
         info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
         return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)

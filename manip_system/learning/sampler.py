@@ -62,6 +62,7 @@ from manip_system.learning import se3
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.schedules import SamplerStage, sampler_schedule
+from manip_system.learning.templates import DemoTemplates, template_energy
 
 Tensor = torch.Tensor
 
@@ -106,7 +107,10 @@ class SamplerConfig:
         cluster_translation: ranking cluster radius in translation [m].
         cluster_rotation_deg: ranking cluster radius in rotation [degrees].
         residual_weight: weight w of the ranking's small-residual bonus (0 = density only).
-        residual_cap: cap c on the relative residual ρ in that bonus (ρ above it earns nothing).
+        residual_cap: cap c on the relative residual ρ in that bonus (ρ above it earns nothing),
+            and on the relative template energy in the next one.
+        template_weight: weight γ of the ranking's small-template-energy bonus, used when the
+            model has demonstration templates (:mod:`~manip_system.learning.templates`; 0 = off).
         max_contact_gap: ranking demotes a sample whose grasp cloud, placed at the sample, comes
             no closer than this to the scene cloud [m] (0 disables): every demonstrated pose has
             its gripper or held object within 1-3.5 cm of the scene, while lost samples float
@@ -134,6 +138,7 @@ class SamplerConfig:
     cluster_rotation_deg: float = 5.0
     residual_weight: float = 0.1
     residual_cap: float = 3.0
+    template_weight: float = 0.5
     max_contact_gap: float = 0.06
     reference: Literal["contact", "origin"] = "contact"
     contact_radius: float = 0.03
@@ -160,11 +165,14 @@ class SamplerConfig:
             "cluster_rotation_deg",
             "residual_weight",
             "residual_cap",
+            "template_weight",
             "max_contact_gap",
         ):
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            zero_ok = ("noise_scale", "init_margin", "max_contact_gap", "residual_weight")
+            zero_ok = (
+                "noise_scale", "init_margin", "max_contact_gap", "residual_weight", "template_weight"
+            )
             if not ok or v < 0 or (v == 0 and name not in zero_ok):
                 raise ValueError(f"SamplerConfig.{name} must be a finite number > 0, got {v!r}")
         if self.reference not in ("contact", "origin"):
@@ -423,22 +431,34 @@ def score_residual(s_omega: Tensor, s_v: Tensor, t: float, kernel: KernelConfig)
     return a_w * s_omega.to(torch.float64).norm(dim=-1) + a_v * s_v.to(torch.float64).norm(dim=-1)
 
 
+def _relative(x: Tensor, far: Tensor, cap: float) -> Tensor:
+    """``min(x / median(x), cap)``, the median over the samples not ``far`` (all when every one is)."""
+    x = x.to(torch.float64)
+    med = float(x[~far].median()) if bool((~far).any()) else float(x.median())
+    return (x / med if med > 0 else torch.zeros_like(x)).clamp(max=cap)
+
+
 def rank(
     X: Tensor,
     residual: Tensor,
     k: int,
     config: SamplerConfig,
     gaps: Tensor | None = None,
+    energy: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
-    """Rank samples by cluster density and score residual (see the module docstring); keep ``k``.
+    """Rank samples by cluster density, score residual and template energy (see the module
+    docstring); keep ``k``.
 
     Args:
         X: ``[P, 4, 4]`` samples (float64).
         residual: ``[P]`` their :func:`score_residual` at the last time.
         k: candidates to return (<= P).
-        config: cluster tolerances, residual bonus and :attr:`SamplerConfig.max_contact_gap`.
+        config: cluster tolerances, bonuses and :attr:`SamplerConfig.max_contact_gap`.
         gaps: optional ``[P]`` :func:`contact_gaps` [m]; samples beyond the gap limit rank after
             every sample within it (their score minus 2).
+        energy: optional ``[P]`` :func:`~manip_system.learning.templates.template_energy`; a
+            sample earns ``γ (c − min(E / median E, c))`` more (γ =
+            :attr:`SamplerConfig.template_weight`), the median over samples within the gap limit.
 
     Returns:
         ``(index [k] into X, scores [k] non-increasing, info)``; info has ``distinct`` (modes
@@ -454,11 +474,16 @@ def rank(
     far = torch.zeros(P, dtype=torch.bool)
     if gaps is not None and config.max_contact_gap > 0:
         far = gaps.to(torch.float64) > config.max_contact_gap
-    r = residual.to(torch.float64)
-    med = float(r[~far].median()) if bool((~far).any()) else float(r.median())
-    rho = (r / med if med > 0 else torch.zeros_like(r)).clamp(max=config.residual_cap)
+    if energy is not None and tuple(energy.shape) != (P,):
+        raise ValueError(f"energy must be [{P}] like X, got {tuple(energy.shape)}")
     w, c = config.residual_weight, config.residual_cap
-    score = (frac + w * (c - rho)) / (1 + w * c) - 2.0 * far.to(torch.float64)
+    score = frac + w * (c - _relative(residual, far, c))
+    norm = 1 + w * c
+    if energy is not None and config.template_weight > 0:
+        g = config.template_weight
+        score = score + g * (c - _relative(energy, far, c))
+        norm += g * c
+    score = score / norm - 2.0 * far.to(torch.float64)
     order = torch.argsort(score, descending=True, stable=True).tolist()
     taken: list[int] = []
     skipped: list[int] = []
@@ -477,6 +502,32 @@ def rank(
     return torch.tensor(idx), out, info
 
 
+def rank_samples(
+    model: ScoreFunction,
+    encoding: object,
+    X: Tensor,
+    s_omega: Tensor,
+    s_v: Tensor,
+    scene_xyz: Tensor,
+    grasp_xyz: Tensor,
+    k: int,
+    config: SamplerConfig,
+    kernel: KernelConfig,
+    templates: DemoTemplates | None = None,
+) -> tuple[Tensor, Tensor, dict]:
+    """:func:`rank` the final samples of :func:`langevin` (``X``, last score ``s_omega, s_v``) with
+    their contact gaps, score residuals and, given ``templates``, template energies."""
+    gaps = contact_gaps(X, scene_xyz, grasp_xyz) if config.max_contact_gap > 0 else None
+    res = score_residual(s_omega, s_v, config.t_end, kernel)
+    energy = None
+    if templates is not None and config.template_weight > 0:
+        energy = template_energy(model, encoding, X, templates)
+    idx, scores, info = rank(X, res, k, config, gaps, energy)
+    if energy is not None:
+        info["template_energy"] = [round(float(energy[i]), 4) for i in idx]
+    return idx, scores, info
+
+
 def sample_poses(
     model: ScoreFunction,
     scene: PointCloud,
@@ -487,6 +538,7 @@ def sample_poses(
     seed: int,
     *,
     trajectory: list[Tensor] | None = None,
+    templates: DemoTemplates | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Encode once, sample ``max(k, num_particles)`` poses, rank, and return the best ``k``.
 
@@ -498,6 +550,8 @@ def sample_poses(
         seed: seeds the initial poses and the Langevin noise.
         trajectory: if given, receives the poses of all particles before and after every step
             (:func:`langevin`); ``info["index"]`` says which particles were returned.
+        templates: demonstration templates of the model; the ranking then adds the template-energy
+            bonus (the model must have ``scene_descriptors``).
 
     Returns:
         ``(X_WG [k, 4, 4] float64 numpy, scores [k] best first, info)`` with timings.
@@ -522,9 +576,9 @@ def sample_poses(
         grasp_xyz=grasp.xyz,
         trajectory=trajectory,
     )
-    gaps = contact_gaps(X, scene.xyz, grasp.xyz) if config.max_contact_gap > 0 else None
-    res = score_residual(s_w, s_v, config.t_end, kernel)
-    idx, scores, info = rank(X, res, int(k), config, gaps)
+    idx, scores, info = rank_samples(
+        model, enc, X, s_w, s_v, scene.xyz, grasp.xyz, int(k), config, kernel, templates
+    )
     t2 = time.perf_counter()
     info.update(
         num_particles=P,

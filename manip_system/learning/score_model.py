@@ -416,13 +416,8 @@ class ScoreModel(nn.Module):
         B, M = X.shape[0], len(genc)
         temb = self.time_embedding(t)
         f, w = self.grasp_field(genc, temb)  # [B, M, Cg, 9], [B, M]
-        R, p = X[:, :3, :3], X[:, :3, 3]
-        y = genc.points[None] @ R.transpose(1, 2) + (p - encoding.centroid)[:, None]  # [B, M, 3]
-        batch = torch.arange(B, device=X.device).repeat_interleave(M)
-        psi = self.scene_field(y.reshape(B * M, 3), batch, temb, encoding.nodes)
-        C = psi.shape[1]
-        psi_body = (psi.view(B, M * C, 9) @ wigner_d9(R)).view(B * M, C, 9)
-        v, u = self.head(f.reshape(B * M, -1, 9), psi_body)
+        psi_body = self._body_descriptors(X, temb, encoding, genc.points)
+        v, u = self.head(f.reshape(B * M, -1, 9), psi_body.reshape(B * M, -1, 9))
         v, u = v.view(B, M, 3) * self.config.v_scale, u.view(B, M, 3) * self.config.u_scale
         x = genc.points[None].expand(B, M, 3)
         wn = w[..., None] / M
@@ -432,6 +427,51 @@ class ScoreModel(nn.Module):
             g = torch.rsqrt(t)[:, None]
             s_v, s_omega = s_v * g, s_omega * g
         return s_omega, s_v
+
+    def _body_descriptors(
+        self, X: torch.Tensor, temb: torch.Tensor, encoding: SceneEncoding, points: torch.Tensor
+    ) -> torch.Tensor:
+        """``[B, M, C, 9]`` scene field at ``X·x_i`` for points ``x_i`` (``[M, 3]`` in G), rotated
+        into the body frame (``D(Rᵀ) ψ``)."""
+        B, M = X.shape[0], points.shape[0]
+        R, p = X[:, :3, :3], X[:, :3, 3]
+        y = points[None] @ R.transpose(1, 2) + (p - encoding.centroid)[:, None]  # [B, M, 3]
+        batch = torch.arange(B, device=X.device).repeat_interleave(M)
+        psi = self.scene_field(y.reshape(B * M, 3), batch, temb, encoding.nodes)
+        C = psi.shape[1]
+        return (psi.view(B, M * C, 9) @ wigner_d9(R)).view(B, M, C, 9)
+
+    def grasp_weights(self, grasp: GraspEncoding, t: torch.Tensor | float) -> torch.Tensor:
+        """``[B, M]`` non-negative weights w_i of the grasp query points at times ``t`` (``[B]``
+        or a scalar, B = 1)."""
+        t = torch.as_tensor(t, dtype=self.dtype, device=self.device).reshape(-1)
+        return self.grasp_field(grasp, self.time_embedding(t))[1]
+
+    def scene_descriptors(
+        self,
+        X: torch.Tensor,
+        t: torch.Tensor | float,
+        encoding: SceneEncoding,
+        points: torch.Tensor,
+    ) -> torch.Tensor:
+        """Body-frame scene descriptors at points fixed in G: what the score's tensor product sees.
+
+        Left-invariant: moving the scene and the poses by the same ΔX leaves them unchanged.
+
+        Args:
+            X: ``[B, 4, 4]`` gripper poses X_WG (metres).
+            t: ``[B]`` diffusion times in (0, 1] (a scalar is broadcast).
+            encoding: :meth:`encode_scene` of the scene cloud O_s.
+            points: ``[M, 3]`` points in G (metres), e.g. a grasp encoding's query points.
+
+        Returns:
+            ``[B, M, descriptor_channels, 9]`` (l = 0, 1, 2 slots, e3nn's basis).
+        """
+        X, t = self._check_inputs(X, t, encoding)
+        points = torch.as_tensor(points).to(self.device, self.dtype)
+        if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 1:
+            raise ValueError(f"points must be [M, 3] with M >= 1, got {tuple(points.shape)}")
+        return self._body_descriptors(X, self.time_embedding(t), encoding, points)
 
     def save(self, path: str | Path) -> None:
         """Write the state dict and the config to a safetensors file."""

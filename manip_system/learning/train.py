@@ -21,7 +21,8 @@ Checkpoints (:mod:`manip_system.learning.checkpoint`) are written every
 :attr:`TrainConfig.checkpoint_every` steps and at the end, with model, optimizer, step, generator
 state, per-step losses, the resolved config, the dataset fingerprint, task and stage; with
 ``resume=True`` training continues from the checkpoint at ``out_path`` and gives the same result as
-an uninterrupted run.
+an uninterrupted run. The last checkpoint also holds the demonstration templates of the final model
+(:func:`attach_templates`, :mod:`manip_system.learning.templates`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import math
 import os
 import platform
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,6 +46,7 @@ from manip_system.learning.encoder import SceneGraph
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.schedules import TrainTimeConfig, sample_train_times
 from manip_system.learning.score_model import ScoreModel, ScoreModelConfig
+from manip_system.learning.templates import build_templates
 
 #: Fields that may differ between a checkpoint and the config that resumes it.
 RESUMABLE_CHANGES = ("steps", "checkpoint_every", "device", "threads")
@@ -405,6 +408,7 @@ def train(
             write(step + 1)
     bar.close()
     write(cfg.steps)
+    num_templates = attach_templates(out_path, demos)
     wall = time.perf_counter() - t0
     done = cfg.steps - start
     return {
@@ -420,6 +424,7 @@ def train(
         "fingerprint": fp,
         "num_demos": n,
         "checkpoint": str(out_path),
+        "templates": num_templates,
         "config": to_dict(cfg),
         "machine": {
             "platform": platform.platform(),
@@ -429,3 +434,32 @@ def train(
             "device": str(device),
         },
     }
+
+
+def attach_templates(path: str | Path, demos: Sequence[Demo]) -> int:
+    """Compute the demonstration templates of the model in checkpoint ``path`` from the ``demos``
+    it was trained on and store them in the file (:mod:`~manip_system.learning.templates`).
+
+    :func:`train` ends with this; it also brings a checkpoint written without templates up to
+    date. Returns the number of templates.
+
+    Raises:
+        ValueError: the demonstrations are not the ones the checkpoint was trained on.
+    """
+    ckpt = load_checkpoint(path)
+    fp = dataset_fingerprint(list(demos))
+    if fp != ckpt.fingerprint:
+        raise ValueError(
+            f"{path}: these demonstrations (fingerprint {fp[:12]}) are not the ones the model was "
+            f"trained on ({ckpt.fingerprint[:12]})"
+        )
+    cfg = config_from_dict(ckpt.config)
+    dtype = next(iter(ckpt.model.values())).dtype
+    with torch.random.fork_rng(devices=[]):
+        model = ScoreModel(cfg.model, dtype=dtype)
+    model.load_state_dict(ckpt.model)
+    model.eval()
+    templates = build_templates(model, list(demos), ckpt.stage)
+    ckpt.templates = templates.state()
+    save_checkpoint(path, ckpt)
+    return len(templates)

@@ -75,3 +75,11 @@ def test_proposals_follow_a_moved_scene(models, task: str, stage: str) -> None:
     X = _random_motion(np.random.default_rng(7 + len(task) + len(stage)))
     ok, dp, da = _top1(models[(task, stage)], task, stage, moved_scene(demo, X))
     assert ok, f"{task}/{stage} moved: top-1 is {dp * 100:.2f} cm / {da:.1f} deg off"
+
+
+@pytest.mark.parametrize("task", ["bottle_on_tray", "mug_on_hanger"])
+def test_shipped_checkpoints_hold_one_template_per_demonstration(task: str) -> None:
+    for stage in ("pick", "place"):
+        model = PoseModel.load(checkpoint_path(task, stage))
+        assert model.templates is not None and len(model.templates) == 10, (task, stage)
+        assert model.templates.time == pytest.approx(model.sampler.t_end)

@@ -1,0 +1,189 @@
+"""Demonstration templates: what the scene looked like from each demonstrated pose, and an energy.
+
+For every training demonstration d of a stage, a template keeps the first M grasp query points
+``x_{d,i}`` of its grasp cloud (in G, farthest-point order, so the first M cover the cloud), their
+grasp-field weights ``w_{d,i}`` and the body-frame scene descriptors the score model computes
+there, ``ψ_{d,i} = D(R_dᵀ) ψ_d(X_d·x_{d,i})`` (:meth:`~manip_system.learning.score_model.
+ScoreModel.scene_descriptors`), in the demonstration's own scene at its demonstrated pose X_d and
+at the time :data:`TEMPLATE_TIME`. A candidate pose X in a new scene has the energy
+
+    E(X) = min_d  Σ_i w̄_{d,i} |ψ(X·x_{d,i}) − ψ_{d,i}|² / s_d,    w̄ = w / Σ w,   s_d = mean_i |ψ_{d,i}|²,
+
+small when the scene around X looks, from the gripper, like one of the demonstrations did: the
+descriptor-matching energy of Descriptor Fields (NDF/EDF), evaluated with the score model's own
+scene field. It is left-invariant like the model (the scene and X moved together give the same E).
+:func:`~manip_system.learning.sampler.rank` adds a bonus for a small E to a sample's cluster density:
+on held-out scenes the learned score leaves most samples in spurious modes (the gripper on the table,
+the bottle's body instead of its cap), and there E is tens of times the value at valid poses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import torch
+
+from manip_system.core import types as core_types
+
+#: Diffusion time of the template descriptors (the FAST sampler's last time).
+TEMPLATE_TIME = 0.01
+#: Grasp query points per template (the first ones in farthest-point order).
+TEMPLATE_POINTS = 12
+
+_KEYS = ("points", "weights", "descriptors", "time")
+
+
+class DescriptorModel(Protocol):
+    """What templates need from a score model (:class:`~manip_system.learning.score_model.ScoreModel`)."""
+
+    dtype: torch.dtype
+    device: torch.device
+
+    def encode_scene(self, scene: object) -> object: ...
+
+    def encode_grasp(self, grasp: object) -> object: ...
+
+    def scene_descriptors(
+        self, X: torch.Tensor, t: torch.Tensor | float, encoding: object, points: torch.Tensor
+    ) -> torch.Tensor: ...
+
+    def grasp_weights(self, grasp: object, t: torch.Tensor | float) -> torch.Tensor: ...
+
+
+class _DemoStage(Protocol):
+    scene: core_types.PointCloud
+    grasp: core_types.PointCloud
+    X_WG: object
+
+
+class _Demo(Protocol):
+    def stage(self, name: str) -> _DemoStage: ...
+
+
+@dataclass(frozen=True)
+class DemoTemplates:
+    """Templates of D demonstrations (see the module docstring).
+
+    Attributes:
+        points: ``[D, M, 3]`` query points x_{d,i} in G [m].
+        weights: ``[D, M]`` normalised grasp-field weights (each row sums to 1).
+        descriptors: ``[D, M, C, 9]`` body-frame scene descriptors ψ_{d,i}.
+        time: diffusion time the descriptors were evaluated at.
+    """
+
+    points: torch.Tensor
+    weights: torch.Tensor
+    descriptors: torch.Tensor
+    time: float
+
+    def __post_init__(self) -> None:
+        D, M = self.weights.shape if self.weights.ndim == 2 else (-1, -1)
+        if (
+            D < 1
+            or M < 1
+            or tuple(self.points.shape) != (D, M, 3)
+            or self.descriptors.ndim != 4
+            or tuple(self.descriptors.shape[:2]) != (D, M)
+            or self.descriptors.shape[3] != 9
+        ):
+            raise ValueError(
+                "DemoTemplates need points [D, M, 3], weights [D, M] and descriptors [D, M, C, 9], "
+                f"got {tuple(self.points.shape)}, {tuple(self.weights.shape)}, "
+                f"{tuple(self.descriptors.shape)}"
+            )
+        if not 0 < float(self.time) <= 1:
+            raise ValueError(f"DemoTemplates.time must be in (0, 1], got {self.time!r}")
+        for name in ("points", "weights", "descriptors"):
+            if not bool(torch.isfinite(getattr(self, name)).all()):
+                raise ValueError(f"DemoTemplates.{name} contains NaN or infinite values")
+
+    def __len__(self) -> int:
+        return int(self.weights.shape[0])
+
+    def state(self) -> dict[str, torch.Tensor]:
+        """Plain tensors for a checkpoint (see :func:`from_state`)."""
+        return {
+            "points": self.points.detach().cpu(),
+            "weights": self.weights.detach().cpu(),
+            "descriptors": self.descriptors.detach().cpu(),
+            "time": torch.tensor(float(self.time), dtype=torch.float64),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict) -> DemoTemplates:
+        """Rebuild from :meth:`state`; a ValueError names what is missing or malformed."""
+        if not isinstance(state, dict) or any(k not in state for k in _KEYS):
+            have = sorted(state) if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"templates need the keys {list(_KEYS)}, got {have}")
+        return cls(
+            points=state["points"],
+            weights=state["weights"],
+            descriptors=state["descriptors"],
+            time=float(state["time"]),
+        )
+
+
+@torch.no_grad()
+def build_templates(
+    model: DescriptorModel,
+    demos: Sequence[_Demo],
+    stage: str,
+    *,
+    time: float = TEMPLATE_TIME,
+    num_points: int = TEMPLATE_POINTS,
+) -> DemoTemplates:
+    """Templates of ``demos`` (:class:`~manip_system.learning.dataset.Demo`) for one stage.
+
+    Args:
+        model: the trained score model.
+        demos: the demonstrations it was trained on.
+        stage: "pick" or "place".
+        time: diffusion time of the descriptors.
+        num_points: query points kept per demonstration (at most the model's grasp points).
+    """
+    if not demos:
+        raise ValueError("build_templates needs at least one demonstration")
+    if isinstance(num_points, bool) or not isinstance(num_points, int) or num_points < 1:
+        raise ValueError(f"num_points must be an integer >= 1, got {num_points!r}")
+    encoded = []
+    for demo in demos:
+        s = demo.stage(stage)
+        X = torch.as_tensor(s.X_WG, dtype=model.dtype, device=model.device)[None]
+        encoded.append((model.encode_scene(s.scene), model.encode_grasp(s.grasp), X))
+    M = min(num_points, *(len(genc) for _, genc, _ in encoded))  # tiny clouds have fewer points
+    points, weights, descriptors = [], [], []
+    for enc, genc, X in encoded:
+        x = genc.points[:M]
+        w = model.grasp_weights(genc, time)[0, :M]
+        points.append(x)
+        weights.append(w / w.sum())
+        descriptors.append(model.scene_descriptors(X, time, enc, x)[0])
+    return DemoTemplates(
+        points=torch.stack(points).cpu(),
+        weights=torch.stack(weights).cpu(),
+        descriptors=torch.stack(descriptors).cpu(),
+        time=float(time),
+    )
+
+
+@torch.no_grad()
+def template_energy(
+    model: DescriptorModel, encoding: object, X: torch.Tensor, templates: DemoTemplates
+) -> torch.Tensor:
+    """``[P]`` float64 energy E of poses ``X [P, 4, 4]`` (X_WG) in the scene of ``encoding``.
+
+    One descriptor evaluation of the P poses per demonstration (D × P × M field queries).
+    """
+    dev, dt = model.device, model.dtype
+    Xm = X.to(dev, dt)
+    t = torch.full((X.shape[0],), templates.time, dtype=dt, device=dev)
+    best = None
+    for d in range(len(templates)):
+        ref = templates.descriptors[d].to(dev, torch.float64)
+        psi = model.scene_descriptors(Xm, t, encoding, templates.points[d].to(dev, dt))
+        diff = ((psi.to(torch.float64) - ref[None]) ** 2).sum((-1, -2))  # [P, M]
+        scale = (ref**2).sum((-1, -2)).mean().clamp_min(1e-30)
+        e = (diff * templates.weights[d].to(dev, torch.float64)).sum(-1) / scale
+        best = e if best is None else torch.minimum(best, e)
+    return best.cpu()
