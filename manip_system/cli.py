@@ -90,18 +90,23 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0 if report["num_demos"] == args.num_demos else 1
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    demos_dir = Path(args.demos)
+def _demos(folder: str, task: str | None) -> list:
+    """The demonstrations in ``folder`` (all of ``task`` when given), or a CliError."""
+    demos_dir = Path(folder)
     if not demos_dir.is_dir():
         raise CliError(f"--demos {demos_dir} is not a folder of demo_XXXX.npz files")
-    dataset = importlib.import_module("manip_system.learning.dataset")
-    train_mod = importlib.import_module("manip_system.learning.train")
-    demos = dataset.load_demos(demos_dir)
+    demos = importlib.import_module("manip_system.learning.dataset").load_demos(demos_dir)
     if not demos:
         raise CliError(f"no demonstrations (*.npz) in {demos_dir}")
     tasks = {d.task for d in demos}
-    if tasks != {args.task}:
-        raise CliError(f"{demos_dir} holds demonstrations of {sorted(tasks)}, not {args.task}")
+    if task is not None and tasks != {task}:
+        raise CliError(f"{demos_dir} holds demonstrations of {sorted(tasks)}, not {task}")
+    return demos
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    train_mod = importlib.import_module("manip_system.learning.train")
+    demos = _demos(args.demos, args.task)
     overrides = {"seed": args.seed, "device": args.device}
     if args.steps is not None:
         overrides["steps"] = args.steps
@@ -123,6 +128,15 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"{args.task}/{args.stage}: {report['steps']} steps in {report['wall_s']:.0f} s "
             f"({report['steps_per_s']:.2f} steps/s), final loss {report['final_loss']:.4f} -> {args.out}"
         )
+    return 0
+
+
+def cmd_templates(args: argparse.Namespace) -> int:
+    if not Path(args.checkpoint).is_file():
+        raise CliError(f"--checkpoint {args.checkpoint} is not a file")
+    attach = _load("manip_system.learning.train:attach_templates")
+    n = attach(args.checkpoint, _demos(args.demos, None))
+    print(f"{args.checkpoint}: {n} demonstration templates stored")
     return 0
 
 
@@ -187,6 +201,14 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue from --out if it exists")
     train.add_argument("--json", action="store_true", help="print one JSON report")
     train.set_defaults(func=cmd_train)
+
+    tpl = sub.add_parser(
+        "templates",
+        help="store demonstration templates in a checkpoint trained without them (train does it)",
+    )
+    tpl.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint to update")
+    tpl.add_argument("--demos", required=True, metavar="DIR", help="the demos it was trained on")
+    tpl.set_defaults(func=cmd_templates)
 
     ev = sub.add_parser("eval", help="run many episodes and write a Table-1 style report")
     ev.add_argument("--task", choices=TASKS, required=True)

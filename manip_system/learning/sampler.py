@@ -40,7 +40,13 @@ learned density) and ``ρ = r / median(r)`` over the samples near the scene, the
 and ``c`` = :attr:`SamplerConfig.residual_cap`. Density alone prefers tight clusters on spurious
 modes over a valid family spread along a continuous degree of freedom (a bottle's cap grasped at any
 yaw); the residual bonus moved 8 of 210 held-out top-1 choices from wrong to right and none the
-other way (shipped checkpoints, 4 models, 5 splits, 2 seeds; README). Samples are then taken
+other way (shipped checkpoints, 4 models, 5 splits, 2 seeds; README). A model with demonstration
+templates (:mod:`~manip_system.learning.templates`) adds a third term, ``γ (c − min(E / median E,
+c))`` with E the template energy (how unlike every demonstration the scene looks from the sample)
+and γ = :attr:`SamplerConfig.template_weight`, and the denominator grows by ``γ c``. On the same
+final particles of 240 held-out calls (4 models, 5 splits, 2 seeds) it raised the top-1 hit rate
+from 0.28 to 0.33: 17 choices from wrong to right, 5 from right to wrong (README). Samples are then
+taken
 greedily by that score, skipping any within the cluster tolerance of one already taken (one
 representative per mode); when fewer than K modes exist, the skipped samples follow with their score
 minus 1 (so scores ≤ 0 mark duplicates of a better one). Samples whose grasp cloud stays farther
