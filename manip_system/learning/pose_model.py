@@ -26,9 +26,8 @@ from manip_system.learning.dataset import STAGES
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.sampler import FAST, SamplerConfig, ScoreFunction, sample_poses
-from manip_system.learning.score_model import ScoreModel
 from manip_system.learning.templates import DemoTemplates
-from manip_system.learning.train import config_from_dict
+from manip_system.learning.train import config_from_dict, score_model_from_checkpoint
 
 
 def _check_cloud(cloud: object, name: str, frame: str) -> core_types.PointCloud:
@@ -112,17 +111,7 @@ class PoseModel:
             ValueError: naming the file, for a missing, corrupt or incompatible checkpoint.
         """
         ckpt = load_checkpoint(path)
-        try:
-            cfg = config_from_dict(ckpt.config)
-        except ValueError as e:
-            raise ValueError(f"{path}: checkpoint config does not load: {e}") from e
-        dtype = next(iter(ckpt.model.values())).dtype if ckpt.model else torch.float32
-        with torch.random.fork_rng(devices=[]):  # the initial weights are overwritten anyway
-            model = ScoreModel(cfg.model, dtype=dtype)
-        try:
-            model.load_state_dict(ckpt.model)
-        except RuntimeError as e:
-            raise ValueError(f"{path}: weights do not fit the saved model config: {e}") from e
+        model, cfg = score_model_from_checkpoint(ckpt, path)
         model.to(device).eval()
         templates = None
         if ckpt.templates is not None:

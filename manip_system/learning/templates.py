@@ -19,12 +19,13 @@ the bottle's body instead of its cap), and there E is tens of times the value at
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import Protocol
 
 import torch
 
-from manip_system.core import types as core_types
+from manip_system.learning.dataset import Demo
 
 #: Diffusion time of the template descriptors (the FAST sampler's last time).
 TEMPLATE_TIME = 0.01
@@ -49,16 +50,6 @@ class DescriptorModel(Protocol):
     ) -> torch.Tensor: ...
 
     def grasp_weights(self, grasp: object, t: torch.Tensor | float) -> torch.Tensor: ...
-
-
-class _DemoStage(Protocol):
-    scene: core_types.PointCloud
-    grasp: core_types.PointCloud
-    X_WG: object
-
-
-class _Demo(Protocol):
-    def stage(self, name: str) -> _DemoStage: ...
 
 
 @dataclass(frozen=True)
@@ -127,13 +118,13 @@ class DemoTemplates:
 @torch.no_grad()
 def build_templates(
     model: DescriptorModel,
-    demos: Sequence[_Demo],
+    demos: Sequence[Demo],
     stage: str,
     *,
     time: float = TEMPLATE_TIME,
     num_points: int = TEMPLATE_POINTS,
 ) -> DemoTemplates:
-    """Templates of ``demos`` (:class:`~manip_system.learning.dataset.Demo`) for one stage.
+    """Templates of ``demos`` for one stage.
 
     Args:
         model: the trained score model.
@@ -173,17 +164,17 @@ def template_energy(
 ) -> torch.Tensor:
     """``[P]`` float64 energy E of poses ``X [P, 4, 4]`` (X_WG) in the scene of ``encoding``.
 
-    One descriptor evaluation of the P poses per demonstration (D × P × M field queries).
+    One descriptor evaluation of the P poses at the query points of all D templates together
+    (P × D × M field queries).
     """
     dev, dt = model.device, model.dtype
-    Xm = X.to(dev, dt)
+    D, M = templates.weights.shape
     t = torch.full((X.shape[0],), templates.time, dtype=dt, device=dev)
-    best = None
-    for d in range(len(templates)):
-        ref = templates.descriptors[d].to(dev, torch.float64)
-        psi = model.scene_descriptors(Xm, t, encoding, templates.points[d].to(dev, dt))
-        diff = ((psi.to(torch.float64) - ref[None]) ** 2).sum((-1, -2))  # [P, M]
-        scale = (ref**2).sum((-1, -2)).mean().clamp_min(1e-30)
-        e = (diff * templates.weights[d].to(dev, torch.float64)).sum(-1) / scale
-        best = e if best is None else torch.minimum(best, e)
-    return best.cpu()
+    points = templates.points.reshape(D * M, 3).to(dev, dt)
+    psi = model.scene_descriptors(X.to(dev, dt), t, encoding, points).to(torch.float64)
+    ref = templates.descriptors.to(dev, torch.float64)  # [D, M, C, 9]
+    psi = psi.reshape(X.shape[0], D, M, *ref.shape[2:])
+    diff = ((psi - ref[None]) ** 2).sum((-1, -2))  # [P, D, M]
+    scale = (ref**2).sum((-1, -2)).mean(-1).clamp_min(1e-30)  # [D]
+    e = (diff * templates.weights.to(dev, torch.float64)[None]).sum(-1) / scale  # [P, D]
+    return e.amin(1).cpu()

@@ -436,6 +436,23 @@ def train(
     }
 
 
+def score_model_from_checkpoint(ckpt: Checkpoint, path: str | Path) -> tuple[ScoreModel, TrainConfig]:
+    """The score model (in the saved dtype, on the CPU) and the resolved config of ``ckpt``, read
+    from ``path``; a ValueError names the file when the config or the weights do not load."""
+    try:
+        cfg = config_from_dict(ckpt.config)
+    except ValueError as e:
+        raise ValueError(f"{path}: checkpoint config does not load: {e}") from e
+    dtype = next(iter(ckpt.model.values())).dtype if ckpt.model else torch.float32
+    with torch.random.fork_rng(devices=[]):  # the initial weights are overwritten anyway
+        model = ScoreModel(cfg.model, dtype=dtype)
+    try:
+        model.load_state_dict(ckpt.model)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: weights do not fit the saved model config: {e}") from e
+    return model, cfg
+
+
 def attach_templates(path: str | Path, demos: Sequence[Demo]) -> int:
     """Compute the demonstration templates of the model in checkpoint ``path`` from the ``demos``
     it was trained on and store them in the file (:mod:`~manip_system.learning.templates`).
@@ -453,13 +470,8 @@ def attach_templates(path: str | Path, demos: Sequence[Demo]) -> int:
             f"{path}: these demonstrations (fingerprint {fp[:12]}) are not the ones the model was "
             f"trained on ({ckpt.fingerprint[:12]})"
         )
-    cfg = config_from_dict(ckpt.config)
-    dtype = next(iter(ckpt.model.values())).dtype
-    with torch.random.fork_rng(devices=[]):
-        model = ScoreModel(cfg.model, dtype=dtype)
-    model.load_state_dict(ckpt.model)
-    model.eval()
-    templates = build_templates(model, list(demos), ckpt.stage)
+    model, _ = score_model_from_checkpoint(ckpt, path)
+    templates = build_templates(model.eval(), list(demos), ckpt.stage)
     ckpt.templates = templates.state()
     save_checkpoint(path, ckpt)
     return len(templates)
