@@ -175,6 +175,10 @@ def collect_one(task: str, seed: int, *, split: str = "default", meshcat: Any = 
         "opening": GRASP_OPENING[task],
         "split": split,
         "place_flipped": bool(place.info.get("flipped", False)),
+        # The demonstrated final motions, which the learner's templates carry over (see
+        # manip_system.learning.templates).
+        "approach_W": {"pick": final_motion_W(pick, "pregrasp", "grasp"),
+                       "place": final_motion_W(place, "preplace", "place")},
         # Ground truth for offline evaluation (never an input of the learner).
         "truth": {
             "X_WO_pick": X_WO_start.tolist(),
@@ -190,6 +194,12 @@ def collect_one(task: str, seed: int, *, split: str = "default", meshcat: Any = 
         meta=meta,
     )
     return Attempt(seed, demo, "success", time.perf_counter() - t0)
+
+
+def final_motion_W(plan: Plan, start: str, end: str) -> list[float]:
+    """Unit world direction of ``plan``'s straight motion from key pose ``start`` to ``end``."""
+    d = plan.key_pose(end).X_WG[:3, 3] - plan.key_pose(start).X_WG[:3, 3]
+    return [float(v) for v in d / np.linalg.norm(d)]
 
 
 def _drake_version() -> str:

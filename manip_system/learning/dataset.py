@@ -22,7 +22,9 @@ key                     dtype, shape      content
 for both stages ``S`` in ``("pick", "place")``. The header is
 ``{"format": "manip_system.demo", "version": 1, "task": str, "stages": ["pick", "place"],
 "meta": {...}, "sha256": str}``: ``meta`` is free JSON (seeds, instance parameters, software
-versions, ...) and ``sha256`` is :func:`content_hash` of the arrays, checked on load. The gripper
+versions, ...) and ``sha256`` is :func:`content_hash` of the arrays, checked on load. One ``meta``
+key is read by the learner when present: ``approach_W``, ``{S: [x, y, z]}``, the world direction of
+the demonstrated final motion onto ``{S}/X_WG`` (:mod:`~manip_system.learning.templates`). The gripper
 frame G is the one of :mod:`manip_system.core.frames`. Scene clouds are what the cameras saw
 before that stage (fused, cropped, downsampled, robot removed); the place-stage grasp cloud is the
 gripper with the held object, observed after the pick and expressed in G.

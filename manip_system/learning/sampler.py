@@ -68,7 +68,7 @@ from manip_system.learning import se3
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.schedules import SamplerStage, sampler_schedule
-from manip_system.learning.templates import DemoTemplates, template_energy
+from manip_system.learning.templates import DemoTemplates, template_match, transferred_approach
 
 Tensor = torch.Tensor
 
@@ -522,15 +522,22 @@ def rank_samples(
     templates: DemoTemplates | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
     """:func:`rank` the final samples of :func:`langevin` (``X``, last score ``s_omega, s_v``) with
-    their contact gaps, score residuals and, given ``templates``, template energies."""
+    their contact gaps, score residuals and, given ``templates``, template energies.
+
+    With templates that recorded their demonstrations' approach, ``info["approach_hint_W"]`` holds
+    each returned candidate's approach direction carried over from its best-matching template
+    (:func:`~manip_system.learning.templates.transferred_approach`)."""
     gaps = contact_gaps(X, scene_xyz, grasp_xyz) if config.max_contact_gap > 0 else None
     res = score_residual(s_omega, s_v, config.t_end, kernel)
-    energy = None
+    energy = match = None
     if templates is not None and config.template_weight > 0:
-        energy = template_energy(model, encoding, X, templates)
+        energy, match = template_match(model, encoding, X, templates)
     idx, scores, info = rank(X, res, k, config, gaps, energy)
     if energy is not None:
         info["template_energy"] = [round(float(energy[i]), 4) for i in idx]
+        approach = transferred_approach(X[idx], templates, match[idx])
+        if approach is not None:
+            info["approach_hint_W"] = [[round(float(v), 6) for v in a] for a in approach]
     return idx, scores, info
 
 

@@ -34,7 +34,7 @@ from manip_system.planning.plans import GripperAction, KeyPose, Plan, PlanSegmen
 from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.tasks import inspection_pose
-from manip_system.systems.approach import rank_approaches
+from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 
@@ -456,7 +456,10 @@ class Supervisor(LeafSystem):
             cloud = planner.obstacle_cloud(s.scene.xyz, q_meas)
         finally:
             planner.model.detach_object()
-        hint = proposals.info.get("approach_W")
+        # "approach_W": exact directions (a scripted proposer); "approach_hint_W": directions to
+        # search around (a learned proposer's demonstrated approach); neither: the fixed sweep.
+        exact = proposals.info.get("approach_W")
+        hint = exact if exact is not None else proposals.info.get("approach_hint_W")
         if hint is not None:
             hint = np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3), (len(proposals), 3))
         rejections = []
@@ -465,17 +468,31 @@ class Supervisor(LeafSystem):
             if i > 0 and planner.budget_spent(t0):
                 rejections.extend(planner.budget_rejections(range(i, len(proposals)), t0))
                 break
-            if hint is not None:
+            if exact is not None:
                 approaches = [hint[i]]
             else:
-                ranked = rank_approaches(X, s.grasp.xyz, s.scene.xyz, offset=planner.config.preplace_offset)
-                approaches = [d for d, _ in ranked[: self.config.num_approaches]]
+                approaches = self._approaches(X, s, None if hint is None else hint[i])
             for u in approaches:
                 out = planner.plan_place(X, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
                 if isinstance(out, Plan):
                     return out, i, np.asarray(u), rejections
                 rejections.append(dataclasses.replace(out, index=i))
         return None, -1, np.zeros(3), rejections
+
+    def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
+        """Directions of the final placing motion to try at ``X_WG``: the least blocked of the fixed
+        set; with a ``hint``, the least blocked around it first and the fixed set's best last (a
+        pre-place pose along the hint may be out of reach)."""
+        n, offset = self.config.num_approaches, self.planner.config.preplace_offset
+        fixed = [d for d, _ in rank_approaches(X_WG, s.grasp.xyz, s.scene.xyz, offset=offset)]
+        if hint is None:
+            return fixed[:n]
+        cone = [d for d, _ in rank_approaches(X_WG, s.grasp.xyz, s.scene.xyz, offset=offset,
+                                              directions=directions_around(hint))]
+        out = cone[: max(n - 1, 1)]
+        if n > 1:
+            out += [d for d in fixed if min(float(d @ u) for u in out) < np.cos(np.radians(10.0))][: n - len(out)]
+        return out
 
     # -- drawing ------------------------------------------------------------------------------------
     def _draw_cloud(self, name: str, cloud: PointCloud) -> None:

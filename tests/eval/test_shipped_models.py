@@ -83,3 +83,12 @@ def test_shipped_checkpoints_hold_one_template_per_demonstration(task: str) -> N
         model = PoseModel.load(checkpoint_path(task, stage))
         assert model.templates is not None and len(model.templates) == 10, (task, stage)
         assert model.templates.time == pytest.approx(model.sampler.t_end)
+        # the demonstrated approach, in G: pick along +z_G; bottle place straight down, mug place
+        # along the peg (a world direction with a horizontal part, however G is turned)
+        a_G = model.templates.approach_G.numpy()
+        if stage == "pick":
+            np.testing.assert_allclose(a_G, np.tile([0.0, 0.0, 1.0], (10, 1)), atol=1e-9)
+        elif task == "bottle_on_tray":
+            assert np.all(a_G[:, 2] > np.cos(np.radians(10.0))), a_G  # G's z points down at an upright release
+        else:
+            assert np.ptp(a_G, axis=0).max() > 0.5, a_G  # varies with the demonstrated grasp

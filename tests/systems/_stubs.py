@@ -55,13 +55,17 @@ class GroundTruthPick:
 
 class GroundTruthPlace:
     """The scripted place pose for the grasp as it is now; with ``hint``, the scripted approach direction
-    goes along in ``info["approach_W"]`` (else the supervisor derives it). ``true_approach`` keeps it."""
+    goes along in ``info["approach_W"]`` (else the supervisor derives it). With ``cone_hint_deg``, it
+    goes instead, tilted by that angle, as ``info["approach_hint_W"]`` (what a learned proposer gives).
+    ``true_approach`` keeps the scripted direction, ``given_hint`` the tilted one."""
 
     stack = None
 
-    def __init__(self, hint: bool = True) -> None:
+    def __init__(self, hint: bool = True, cone_hint_deg: float | None = None) -> None:
         self.hint = hint
+        self.cone_hint_deg = cone_hint_deg
         self.true_approach: np.ndarray | None = None
+        self.given_hint: np.ndarray | None = None
 
     def propose(self, scene: PointCloud, grasp: PointCloud, num_samples: int = 10, seed: int = 0) -> PoseProposals:
         st = self.stack
@@ -71,4 +75,9 @@ class GroundTruthPlace:
         X_WG = (X_WO_target @ np.linalg.inv(X_GO))[None]
         u = np.array([0.0, 0.0, -1.0]) if approach is None else np.asarray(approach, dtype=float)
         self.true_approach = u
+        if self.cone_hint_deg is not None:
+            side = np.cross(u, [0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.cross(u, [1.0, 0.0, 0.0])
+            a = np.radians(self.cone_hint_deg)
+            self.given_hint = np.cos(a) * u + np.sin(a) * side / np.linalg.norm(side)
+            return PoseProposals(X_WG, np.zeros(1), "place", {"approach_hint_W": self.given_hint[None]})
         return PoseProposals(X_WG, np.zeros(1), "place", {"approach_W": u[None]} if self.hint else {})

@@ -18,13 +18,15 @@ from pydrake.multibody.math import SpatialVelocity
 
 from manip_system.sim.tasks import TASK_OBJECTS, sample_task_scenario
 from manip_system.systems import TIMING_KEYS, Phase, build_full_stack, run_episode
+from manip_system.systems.approach import directions_around
 
 PHASES = ["settle", "observe_pick", "propose_pick", "execute_pick", "inspect", "observe_place", "propose_place",
           "execute_place", "done"]
 
 
-def _gt_stack(task: str, seed: int, hint: bool = True):
-    pick, place = GroundTruthPick(), GroundTruthPlace(hint)
+def _gt_stack(task: str, seed: int, hint: bool | str = True):
+    pick = GroundTruthPick()
+    place = GroundTruthPlace(hint is True, cone_hint_deg=15.0 if hint == "cone" else None)
     stack = build_full_stack(sample_task_scenario(task, seed), pick_proposer=pick, place_proposer=place,
                              num_candidates=6)
     pick.stack = place.stack = stack
@@ -32,10 +34,13 @@ def _gt_stack(task: str, seed: int, hint: bool = True):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task,seed,hint", [("mug_on_hanger", 0, False), ("bottle_on_tray", 0, True)])
+@pytest.mark.parametrize("task,seed,hint", [("mug_on_hanger", 0, False), ("mug_on_hanger", 0, "cone"),
+                                           ("bottle_on_tray", 0, True)])
 def test_ground_truth_proposals_complete_the_episode(task, seed, hint):
     """The mug's place comes without an approach hint: the supervisor derives the threading direction
-    from the clouds (within 15 deg of the true peg axis); the bottle's comes with the hint."""
+    from the clouds (within 15 deg of the true peg axis); or with a hint 15 deg off the peg axis, which
+    it searches around (the chosen direction is one of the cone's); the bottle's comes with the
+    exact hint."""
     stack, place = _gt_stack(task, seed, hint)
     out = run_episode(stack, timeout_s=40.0)
     assert out["outcome"] == "success", out["reason"]
@@ -58,7 +63,12 @@ def test_ground_truth_proposals_complete_the_episode(task, seed, hint):
     assert 5.0 < out["sim_seconds"] < 40.0
     u = np.asarray(out["info"]["place_approach_W"])
     angle = np.degrees(np.arccos(np.clip(u @ place.true_approach / np.linalg.norm(u), -1.0, 1.0)))
-    assert angle < (15.0 if not hint else 1e-3), (u, place.true_approach)
+    if hint == "cone":
+        cone = directions_around(place.given_hint)
+        assert np.abs(cone - u / np.linalg.norm(u)).max(1).min() < 1e-3, (u, cone)  # 4-digit rounding
+        assert angle < 56.0, (u, place.true_approach)  # at most 15 + 40 deg off
+    else:
+        assert angle < (15.0 if not hint else 1e-3), (u, place.true_approach)
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from manip_system.core.types import PointCloud
 from manip_system.systems import PoseProposer, ProposalRequest, SupervisorConfig, rank_approaches
+from manip_system.systems.approach import directions_around
 
 
 def _clouds(n: int = 30):
@@ -94,3 +95,29 @@ def test_approach_threads_along_the_peg_away_from_the_post():
     counts = {tuple(np.round(d, 3)): c for d, c in ranked}
     assert counts[(0.0, 0.0, -1.0)] >= 5  # from above, the ring sweeps through the peg
     assert counts[(-1.0, 0.0, 0.0)] >= 10  # from the post's side it sweeps through the post
+
+
+def test_directions_around_a_hint_and_the_sweep_over_them():
+    u = np.array([0.3, -0.8, -0.2])
+    dirs = directions_around(u, angles_deg=(20.0, 40.0), num_azimuths=6)
+    assert dirs.shape == (13, 3)
+    np.testing.assert_allclose(np.linalg.norm(dirs, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(dirs[0], u / np.linalg.norm(u), atol=1e-12)
+    angles = np.degrees(np.arccos(np.clip(dirs @ dirs[0], -1.0, 1.0)))
+    np.testing.assert_allclose(angles[1:7], 20.0, atol=1e-9)
+    np.testing.assert_allclose(angles[7:], 40.0, atol=1e-9)
+    ring = dirs[1:7] - np.cos(np.radians(20.0)) * dirs[0]  # six evenly spaced azimuths
+    gaps = np.degrees(np.arccos(np.clip(np.sum(ring * np.roll(ring, 1, 0), 1) / np.sum(ring * ring, 1), -1, 1)))
+    np.testing.assert_allclose(gaps, 60.0, atol=1e-6)
+    np.testing.assert_allclose(directions_around([0.0, 0.0, -1.0])[0], [0.0, 0.0, -1.0])  # vertical hint
+    with pytest.raises(ValueError, match="finite non-zero"):
+        directions_around([0.0, 0.0, 0.0])
+    # the sweep over a cone keeps the hint on ties and leaves it when it is blocked
+    X_WG = np.eye(4)
+    moving = np.zeros((1, 3))
+    ranked = rank_approaches(X_WG, moving, np.array([[5.0, 5.0, 5.0]]), directions=dirs)
+    np.testing.assert_allclose(ranked[0][0], dirs[0])
+    blocker = -0.05 * dirs[0][None]  # a scene point on the hint's path, 5 cm back from the release
+    ranked = rank_approaches(X_WG, moving, blocker, directions=dirs)
+    assert ranked[0][1] == 0 and np.degrees(np.arccos(ranked[0][0] @ dirs[0])) == pytest.approx(20.0)
+    assert dict((tuple(d), c) for d, c in ranked)[tuple(dirs[0])] == 1
