@@ -9,6 +9,9 @@ Phases (:class:`Phase`)::
 Every path ends in DONE with a typed :class:`Outcome` and a reason. Planning failures move on to the
 next candidate (``Planner.filter_candidates``); a grasp that closed on nothing is retried with a new
 observation and new proposals (``max_grasp_attempts``); losing the object later ends with GRASP_LOST.
+When no place candidate has a plan (the grasp taken may leave every release out of the arm's reach),
+the object is put back where it was picked and picked again, away from that grasp (``max_regrasps``):
+EXECUTE_PLACE then returns to OBSERVE_PICK instead of DONE.
 Grasps are judged from the measured WSG finger separation only. Proposals, planning and observations
 run inside the periodic unrestricted update (``period``, default 20 Hz); the requests go out on the
 ``observation_request`` / ``proposal_request`` outputs and the answers are read one period later.
@@ -84,6 +87,10 @@ class SupervisorConfig:
         inspect: move the held object to the inspection pose before observing it.
         inspect_settle: wait at the inspection pose before observing [s].
         num_approaches: place approach directions tried per candidate (from :mod:`.approach`).
+        max_regrasps: times the object is put back and picked again when no place candidate has a plan.
+        regrasp_distance, regrasp_angle: after a put-back, pick candidates within both this distance [m]
+            and this angle [rad] of an earlier grasp are skipped.
+        put_back_height: the put-back releases the object this much above where it was grasped [m].
         motion_slack: a motion not finished this long [s] after its planned duration is a TIMEOUT.
         timeout: simulated-time limit of the whole episode [s].
         seed: base seed of the proposals (attempt and stage are added).
@@ -100,6 +107,10 @@ class SupervisorConfig:
     inspect: bool = True
     inspect_settle: float = 0.3
     num_approaches: int = 2
+    max_regrasps: int = 1
+    regrasp_distance: float = 0.02
+    regrasp_angle: float = 0.5
+    put_back_height: float = 0.01
     motion_slack: float = 5.0
     timeout: float = 90.0
     seed: int = 0
@@ -108,7 +119,8 @@ class SupervisorConfig:
         for name in ("period", "closed_width", "open_margin", "motion_slack", "timeout"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SupervisorConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("settle_time", "inspect_settle", "min_scene_points", "min_grasp_points", "seed"):
+        for name in ("settle_time", "inspect_settle", "min_scene_points", "min_grasp_points", "seed",
+                     "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("num_candidates", "max_grasp_attempts", "num_approaches"):
@@ -123,7 +135,9 @@ class SupervisorState:
     Attributes:
         phase, outcome, reason: where it is and, once DONE, how it ended.
         t_phase: simulated time the phase began [s].
-        attempt: grasp attempts begun.
+        attempt: grasp attempts begun (put-backs included).
+        regrasps: put-backs begun; ``putting_back``: the plan being executed is one.
+        grasps_tried: ``[4, 4]`` grasp poses whose place failed (avoided when picking again).
         observation_request, proposal_request: the pending requests.
         plan: the plan sent to the executor; ``plan_sent``: when [s].
         pick_plan: the executed pick plan (its held-object points are used for the place).
@@ -140,6 +154,9 @@ class SupervisorState:
     reason: str = ""
     t_phase: float = 0.0
     attempt: int = 0
+    regrasps: int = 0
+    putting_back: bool = False
+    grasps_tried: tuple = ()
     observation_request: ObservationRequest | None = None
     proposal_request: ProposalRequest | None = None
     plan: Plan | None = None
@@ -309,19 +326,23 @@ class Supervisor(LeafSystem):
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PICK,
                                     f"the pick proposer returned no candidates{': ' + res.error if res.error else ''}")
             self._draw_poses("pick_candidates", res.proposals.X_WG)
+            proposals = self._away_from_tried(res.proposals, s.grasps_tried)
+            if len(proposals) == 0:
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE, f"every pick candidate of {len(res.proposals)} "
+                                    "is near a grasp from which no place had a plan")
             t0 = time.perf_counter()
             q = np.asarray(self._q_cmd.Eval(context), dtype=float)
-            out = self.planner.filter_candidates(res.proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
+            out = self.planner.filter_candidates(proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
                                                  opening=self.opening)
             s = self._add_time(s, "planning", time.perf_counter() - t0)
             rej = [r.describe() for r in out.rejections]
             s = self._info(s, pick_rejections=s.info.get("pick_rejections", []) + [rej])
             if not out.success:
-                return self._finish(s, t, Outcome.NO_FEASIBLE_PICK, f"no pick candidate of {len(res.proposals)} "
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PICK, f"no pick candidate of {len(proposals)} "
                                     f"had a plan: {_describe(out.rejections)}")
             self._draw_plan("pick_plan", out.plan, out.plan.key_pose("grasp").X_WG)
             s = self._info(s, pick_index=out.index, pick_X_WG=out.plan.key_pose("grasp").X_WG.tolist())
-            return self._goto(s, P.EXECUTE_PICK, t, proposals=res.proposals, plan=out.plan, plan_sent=t,
+            return self._goto(s, P.EXECUTE_PICK, t, proposals=proposals, plan=out.plan, plan_sent=t,
                               pick_plan=out.plan, proposal_request=None)
 
         if s.phase is P.EXECUTE_PICK:
@@ -334,8 +355,9 @@ class Supervisor(LeafSystem):
             s = self._info(s, grasp_widths=s.info.get("grasp_widths", []) + [round(width, 5)])
             if not self._holding(width):
                 what = "closed on nothing" if width <= cfg.closed_width else "did not close"
-                if s.attempt >= cfg.max_grasp_attempts:
-                    return self._finish(s, t, Outcome.GRASP_FAILED, f"grasp {s.attempt} of {cfg.max_grasp_attempts}"
+                if s.attempt - s.regrasps >= cfg.max_grasp_attempts:
+                    return self._finish(s, t, Outcome.GRASP_FAILED, f"grasp {s.attempt - s.regrasps} of "
+                                        f"{cfg.max_grasp_attempts}"
                                         f" {what} (finger separation {width * 1000:.1f} mm)")
                 return self._goto(s, P.OBSERVE_PICK, t, attempt=s.attempt + 1,
                                   observation_request=ObservationRequest())
@@ -397,8 +419,18 @@ class Supervisor(LeafSystem):
             s = self._add_time(s, "planning", time.perf_counter() - t0)
             s = self._info(s, place_rejections=[r.describe() for r in rejections])
             if plan is None:
-                return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE, f"no place candidate of {len(res.proposals)}"
-                                    f" had a plan: {_describe(tuple(rejections))}")
+                reason = f"no place candidate of {len(res.proposals)} had a plan: {_describe(tuple(rejections))}"
+                if s.regrasps >= cfg.max_regrasps:
+                    return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE, reason)
+                t0 = time.perf_counter()
+                back = self._put_back_plan(context, s)
+                s = self._add_time(s, "planning", time.perf_counter() - t0)
+                if isinstance(back, Rejection):
+                    return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE, f"{reason}; putting it back: {back.describe()}")
+                s = self._info(s, put_backs=s.info.get("put_backs", []) + [reason])
+                return self._goto(s, P.EXECUTE_PLACE, t, plan=back, plan_sent=t, proposal_request=None,
+                                  putting_back=True, regrasps=s.regrasps + 1,
+                                  grasps_tried=s.grasps_tried + (s.pick_plan.key_pose("grasp").X_WG,))
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
                            place_X_WG=plan.key_pose("place").X_WG.tolist())
@@ -411,6 +443,9 @@ class Supervisor(LeafSystem):
                 return self._finish(s, t, Outcome.TIMEOUT, "the place motion did not finish")
             if motion == "running":
                 return s
+            if s.putting_back:
+                return self._goto(s, P.OBSERVE_PICK, t, attempt=s.attempt + 1, putting_back=False, pick_plan=None,
+                                  observation_request=ObservationRequest())
             return self._finish(s, t, Outcome.SUCCESS, "placed, released and retreated")
         raise ValueError(f"unknown phase {s.phase}")
 
@@ -478,6 +513,34 @@ class Supervisor(LeafSystem):
                     return out, i, np.asarray(u), rejections
                 rejections.append(dataclasses.replace(out, index=i))
         return None, -1, np.zeros(3), rejections
+
+    def _put_back_plan(self, context: Context, s: SupervisorState) -> Plan | Rejection:
+        """Release the held object ``put_back_height`` above where it was grasped, coming from above
+        and opening as wide as the pick's approach."""
+        X = s.pick_plan.key_pose("grasp").X_WG.copy()
+        X[2, 3] += self.config.put_back_height
+        q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
+        return self.planner.plan_place(X, q_cmd, held_object_xyz_G=s.pick_plan.held_object_xyz_G,
+                                       cloud_xyz_W=s.scene.xyz, opening=self.opening)
+
+    def _away_from_tried(self, proposals: PoseProposals, tried: tuple) -> PoseProposals:
+        """``proposals`` without those within ``regrasp_distance`` and ``regrasp_angle`` of a grasp in
+        ``tried`` (order kept)."""
+        if not tried:
+            return proposals
+        X = np.asarray(proposals.X_WG)
+        keep = np.ones(len(X), dtype=bool)
+        for X_t in tried:
+            near = np.linalg.norm(X[:, :3, 3] - X_t[:3, 3], axis=1) < self.config.regrasp_distance
+            cos = (np.einsum("kij,ij->k", X[:, :3, :3], X_t[:3, :3]) - 1.0) / 2.0
+            keep &= ~(near & (np.arccos(np.clip(cos, -1.0, 1.0)) < self.config.regrasp_angle))
+        if keep.all():
+            return proposals
+        idx, K = np.flatnonzero(keep), len(X)
+        # per-candidate diagnostics (lists of length K) follow the kept candidates
+        info = {k: ([v[i] for i in idx] if isinstance(v, (list, tuple, np.ndarray)) and len(v) == K else v)
+                for k, v in proposals.info.items()}
+        return PoseProposals(X[idx], np.asarray(proposals.scores)[idx], proposals.stage, info)
 
     def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
         """Directions of the final placing motion to try at ``X_WG``: the least blocked of the fixed

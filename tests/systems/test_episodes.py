@@ -108,3 +108,39 @@ def test_object_removed_after_pick_ends_with_grasp_lost():
     assert out["reason"].startswith("object lost in inspect")
     assert out["sim_seconds"] < removed[0] + 1.0  # detected within a second, no hang
     assert not out["success"] and not out["place_success"]
+
+
+@pytest.mark.slow
+def test_no_place_plan_puts_the_object_back_and_picks_it_again_elsewhere():
+    """A place pose out of the arm's reach: the bottle goes back where it was picked (upright, within
+    3 cm), is picked again with a grasp away from the first, and after the second failed place the
+    episode ends with NO_FEASIBLE_PLACE (one put-back allowed)."""
+    far = np.diag([1.0, -1.0, -1.0, 1.0])
+    far[:3, 3] = (2.0, 0.0, 0.3)
+    pick = GroundTruthPick()
+    place = FixedProposer(far[None], "place")
+    stack = build_full_stack(sample_task_scenario("bottle_on_tray", 0), pick_proposer=pick, place_proposer=place)
+    pick.stack = stack
+    obj = TASK_OBJECTS["bottle_on_tray"][0]
+    seen = {}
+
+    def watch(st, status):
+        seen.setdefault("X_WO_start", st.X_WO(obj))
+        if status.regrasps == 1 and status.phase is Phase.OBSERVE_PICK and "X_WO_back" not in seen:
+            seen["X_WO_back"] = st.X_WO(obj)
+        seen["status"] = status
+
+    out = run_episode(stack, timeout_s=60.0, callback=watch)
+    assert out["outcome"] == "no_feasible_place", out["reason"]
+    assert out["reason"].startswith("no place candidate of 1 had a plan")
+    phases = [p[1] for p in out["phases"]]
+    assert phases.count("observe_pick") == 2 and phases.count("execute_place") == 1, phases
+    assert len(out["info"]["put_backs"]) == 1 and len(place.calls) == 2
+    assert out["pick_success"] and not out["success"]
+    X0, X1 = seen["X_WO_start"], seen["X_WO_back"]
+    assert np.linalg.norm(X1[:2, 3] - X0[:2, 3]) < 0.03, (X0[:3, 3], X1[:3, 3])
+    assert np.degrees(np.arccos(np.clip(X1[2, 2], -1.0, 1.0))) < 10.0  # standing again
+    (tried,) = seen["status"].grasps_tried
+    second = np.asarray(out["info"]["pick_X_WG"])
+    turned = np.arccos(np.clip((np.trace(second[:3, :3].T @ tried[:3, :3]) - 1) / 2, -1.0, 1.0))
+    assert np.linalg.norm(second[:3, 3] - tried[:3, 3]) >= 0.02 or turned >= 0.5  # another grasp

@@ -69,7 +69,8 @@ def test_proposer_errors_become_results():
 
 
 @pytest.mark.parametrize("field,value", [("period", 0.0), ("max_grasp_attempts", 0), ("closed_width", -1.0),
-                                         ("num_candidates", 0), ("settle_time", -0.1)])
+                                         ("num_candidates", 0), ("settle_time", -0.1), ("max_regrasps", -1),
+                                         ("regrasp_angle", -0.1)])
 def test_supervisor_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
         SupervisorConfig(**{field: value})
