@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from _stubs import FixedProposer
@@ -9,9 +11,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
-from manip_system.core.types import PointCloud
+from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.systems import PoseProposer, ProposalRequest, SupervisorConfig, rank_approaches
 from manip_system.systems.approach import directions_around
+from manip_system.systems.supervisor import Supervisor
 
 
 def _clouds(n: int = 30):
@@ -122,3 +125,22 @@ def test_directions_around_a_hint_and_the_sweep_over_them():
     ranked = rank_approaches(X_WG, moving, blocker, directions=dirs)
     assert ranked[0][1] == 0 and np.degrees(np.arccos(ranked[0][0] @ dirs[0])) == pytest.approx(20.0)
     assert dict((tuple(d), c) for d, c in ranked)[tuple(dirs[0])] == 1
+
+
+def test_pick_candidates_near_a_tried_grasp_are_skipped():
+    """After a put-back, candidates within 2 cm and 0.5 rad of the grasp tried are dropped; one as
+    close but turned 90 degrees about z_G, or 3 cm away, stays; per-candidate info follows."""
+    def pose(x, yaw):
+        X = np.eye(4)
+        X[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+        X[0, 3] = x
+        return X
+
+    X = np.stack([pose(0.005, 0.1), pose(0.03, 0.0), pose(0.0, np.pi / 2), pose(0.015, 0.4), pose(0.0, 0.0)])
+    props = PoseProposals(X, np.linspace(1.0, 0.6, 5), "pick", {"template_energy": [1, 2, 3, 4, 5], "seed": 7})
+    fake = SimpleNamespace(config=SupervisorConfig())
+    kept = Supervisor._away_from_tried(fake, props, (pose(0.0, 0.0),))
+    np.testing.assert_array_equal(kept.X_WG, X[[1, 2]])
+    np.testing.assert_allclose(kept.scores, props.scores[[1, 2]])
+    assert kept.info == {"template_energy": [2, 3], "seed": 7}
+    assert Supervisor._away_from_tried(fake, props, ()) is props
