@@ -57,6 +57,13 @@ def _as_q(q: np.ndarray, name: str = "q_current") -> np.ndarray:
     return q
 
 
+def place_pose_rejection(rejection: Rejection) -> bool:
+    """Whether ``rejection`` (of :meth:`Planner.plan_place`) is at the place pose itself (no IK
+    solution, joint limits, collisions there), so that another approach direction cannot help."""
+    return rejection.where == "place" and rejection.reason in (
+        RejectReason.UNREACHABLE, RejectReason.JOINT_LIMIT, RejectReason.COLLISION)
+
+
 class Planner:
     """Plans picks and places for the iiwa + WSG of a :class:`CollisionModel`.
 
@@ -360,7 +367,9 @@ class Planner:
         if isinstance(second, Plan):
             second.info["flipped"] = True
             return second
-        return first
+        # Report a failure that depends on the approach if either pose has one, so that a
+        # rejection at the place pose itself means no approach direction can help.
+        return second if place_pose_rejection(first) and not place_pose_rejection(second) else first
 
     def _plan_place_once(
         self,

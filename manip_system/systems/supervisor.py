@@ -32,7 +32,7 @@ from pydrake.systems.framework import Context, LeafSystem, State
 
 from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.paths import check_path
-from manip_system.planning.planner import Planner
+from manip_system.planning.planner import Planner, place_pose_rejection
 from manip_system.planning.plans import GripperAction, KeyPose, Plan, PlanSegment, Rejection
 from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
@@ -512,6 +512,8 @@ class Supervisor(LeafSystem):
                 if isinstance(out, Plan):
                     return out, i, np.asarray(u), rejections
                 rejections.append(dataclasses.replace(out, index=i))
+                if place_pose_rejection(out):  # no other direction can help this candidate
+                    break
         return None, -1, np.zeros(3), rejections
 
     def _put_back_plan(self, context: Context, s: SupervisorState) -> Plan | Rejection:

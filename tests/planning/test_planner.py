@@ -197,6 +197,29 @@ def test_failed_place_pose_is_retried_turned_180(planner, q_start):
     np.testing.assert_allclose(X_got[:3, 2], X[:3, 2], atol=3e-3)
 
 
+@pytest.mark.parametrize("first,second,reported", [
+    (("unreachable", "place"), ("joint_limit", "place"), 0),  # both at the pose: the first, no approach helps
+    (("unreachable", "place"), ("unreachable", "preplace"), 1),  # the turned pose fails on the approach
+    (("path_blocked", "place"), ("unreachable", "place"), 0),  # the placing motion itself: approach-dependent
+])
+def test_place_rejection_says_whether_an_approach_can_help(planner, q_start, first, second, reported):
+    from manip_system.planning.planner import Planner, place_pose_rejection
+    from manip_system.planning.plans import Rejection
+
+    given = [Rejection(RejectReason(r), where, "test") for r, where in (first, second)]
+
+    calls: list = []
+
+    class Scripted(Planner):  # the unturned pose fails with the first rejection, the turned one with the second
+        def _plan_place_once(self, X_WG, q_current, **kw):
+            calls.append(X_WG)
+            return given[len(calls) - 1]
+
+    out = Scripted(planner.model).plan_place(grasp(0.5, 0.1, 0.15), q_start)
+    assert out is given[reported] and len(calls) == 2
+    assert place_pose_rejection(out) == (reported == 0 and first[1] == "place" and first[0] != "path_blocked")
+
+
 def test_filter_stops_at_the_candidate_budget(fresh_planner):
     scene = make_scene(11)
     q = np.array([0.0, 0.35, 0.0, -1.65, 0.0, 1.15, 0.0])
