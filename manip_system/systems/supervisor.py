@@ -417,7 +417,8 @@ class Supervisor(LeafSystem):
             t0 = time.perf_counter()
             plan, index, approach, rejections = self._plan_place(context, s, res.proposals)
             s = self._add_time(s, "planning", time.perf_counter() - t0)
-            s = self._info(s, place_rejections=[r.describe() for r in rejections])
+            s = self._info(s, place_rejections=[r.describe() for r in rejections],
+                           place_template_energy=res.proposals.info.get("template_energy"))
             if plan is None:
                 reason = f"no place candidate of {len(res.proposals)} had a plan: {_describe(tuple(rejections))}"
                 if s.regrasps >= cfg.max_regrasps:
