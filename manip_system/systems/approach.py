@@ -13,7 +13,7 @@ A learned proposer may suggest a direction per candidate (its best-matching demo
 approach, ``info["approach_hint_W"]``); the sweep then scores a cone around that hint
 (:func:`directions_around`) instead of the fixed set. At the true releases of 30 held-out mug scenes
 the sweep's first choice over the fixed set lay within 35° of the peg's axis in 23 (on unseen
-instances in 1 of 5), the cone's in 28 (5 of 5).
+instances in 1 of 5), the cone's in 28 (4 of 5).
 """
 
 from __future__ import annotations
