@@ -35,6 +35,7 @@ class RejectReason(enum.Enum):
     PATH_BLOCKED = "path_blocked"
     TIMING_FAILED = "timing_failed"
     TIME_BUDGET = "time_budget"  #: not tried: the candidate budget was spent on earlier ones
+    UNLIKE_DEMOS = "unlike_demonstrations"  #: not tried: the proposal looks unlike every demonstration
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from manip_system.core.types import PointCloud, PoseProposals
+from manip_system.planning.ik import RejectReason
 from manip_system.planning.paths import check_path
 from manip_system.planning.planner import Planner, place_pose_rejection
 from manip_system.planning.plans import GripperAction, KeyPose, Plan, PlanSegment, Rejection
@@ -91,6 +92,9 @@ class SupervisorConfig:
         regrasp_distance, regrasp_angle: after a put-back, pick candidates within both this distance [m]
             and this angle [rad] of an earlier grasp are skipped.
         put_back_height: the put-back releases the object this much above where it was grasped [m].
+        place_energy_ratio: place candidates whose template energy (``info["template_energy"]``, how
+            unlike every demonstration the scene looks from them) exceeds this many times the lowest
+            of the call are not tried; None tries every candidate.
         motion_slack: a motion not finished this long [s] after its planned duration is a TIMEOUT.
         timeout: simulated-time limit of the whole episode [s].
         seed: base seed of the proposals (attempt and stage are added).
@@ -111,6 +115,7 @@ class SupervisorConfig:
     regrasp_distance: float = 0.02
     regrasp_angle: float = 0.5
     put_back_height: float = 0.01
+    place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0
     timeout: float = 90.0
     seed: int = 0
@@ -123,6 +128,8 @@ class SupervisorConfig:
                      "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.place_energy_ratio is not None and not self.place_energy_ratio >= 1:
+            raise ValueError(f"SupervisorConfig.place_energy_ratio must be >= 1 or None, got {self.place_energy_ratio}")
         for name in ("num_candidates", "max_grasp_attempts", "num_approaches"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -498,12 +505,18 @@ class Supervisor(LeafSystem):
         hint = exact if exact is not None else proposals.info.get("approach_hint_W")
         if hint is not None:
             hint = np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3), (len(proposals), 3))
-        rejections = []
+        unlike = self._unlike_demos(proposals)
+        rejections, tried = [], False
         t0 = time.perf_counter()
         for i, X in enumerate(proposals.X_WG):
-            if i > 0 and planner.budget_spent(t0):
-                rejections.extend(planner.budget_rejections(range(i, len(proposals)), t0))
+            if i in unlike:
+                rejections.append(unlike[i])
+                continue
+            if tried and planner.budget_spent(t0):
+                rejections.extend(unlike.get(j) or planner.budget_rejections([j], t0)[0]
+                                  for j in range(i, len(proposals)))
                 break
+            tried = True
             if exact is not None:
                 approaches = [hint[i]]
             else:
@@ -516,6 +529,18 @@ class Supervisor(LeafSystem):
                 if place_pose_rejection(out):  # no other direction can help this candidate
                     break
         return None, -1, np.zeros(3), rejections
+
+    def _unlike_demos(self, proposals: PoseProposals) -> dict[int, Rejection]:
+        """Rejections of the candidates whose template energy exceeds ``place_energy_ratio`` times
+        the lowest of ``proposals`` (none without energies or a ratio)."""
+        ratio, energy = self.config.place_energy_ratio, proposals.info.get("template_energy")
+        if ratio is None or energy is None or len(energy) != len(proposals):
+            return {}
+        e = np.asarray(energy, dtype=float)
+        limit = ratio * float(e.min())
+        return {int(i): Rejection(RejectReason.UNLIKE_DEMOS, "proposal", f"template energy {e[i]:.3g} > "
+                                  f"{ratio:g} x the lowest, {e.min():.3g}", None, int(i))
+                for i in np.flatnonzero(e > limit)}
 
     def _put_back_plan(self, context: Context, s: SupervisorState) -> Plan | Rejection:
         """Release the held object ``put_back_height`` above where it was grasped, coming from above

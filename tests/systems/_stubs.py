@@ -57,13 +57,16 @@ class GroundTruthPlace:
     """The scripted place pose for the grasp as it is now; with ``hint``, the scripted approach direction
     goes along in ``info["approach_W"]`` (else the supervisor derives it). With ``cone_hint_deg``, it
     goes instead, tilted by that angle, as ``info["approach_hint_W"]`` (what a learned proposer gives).
-    ``true_approach`` keeps the scripted direction, ``given_hint`` the tilted one."""
+    ``true_approach`` keeps the scripted direction, ``given_hint`` the tilted one. With ``decoy_height``,
+    a release that far above the true one is ranked first, with ten times its template energy."""
 
     stack = None
 
-    def __init__(self, hint: bool = True, cone_hint_deg: float | None = None) -> None:
+    def __init__(self, hint: bool = True, cone_hint_deg: float | None = None,
+                 decoy_height: float | None = None) -> None:
         self.hint = hint
         self.cone_hint_deg = cone_hint_deg
+        self.decoy_height = decoy_height
         self.true_approach: np.ndarray | None = None
         self.given_hint: np.ndarray | None = None
 
@@ -80,4 +83,10 @@ class GroundTruthPlace:
             a = np.radians(self.cone_hint_deg)
             self.given_hint = np.cos(a) * u + np.sin(a) * side / np.linalg.norm(side)
             return PoseProposals(X_WG, np.zeros(1), "place", {"approach_hint_W": self.given_hint[None]})
-        return PoseProposals(X_WG, np.zeros(1), "place", {"approach_W": u[None]} if self.hint else {})
+        info = {"approach_W": u[None]} if self.hint else {}
+        if self.decoy_height is not None:
+            decoy = X_WG.copy()
+            decoy[0, 2, 3] += self.decoy_height
+            X_WG = np.concatenate([decoy, X_WG])
+            info = {k: np.repeat(v, 2, axis=0) for k, v in info.items()} | {"template_energy": [10.0, 1.0]}
+        return PoseProposals(X_WG, np.zeros(len(X_WG)), "place", info)

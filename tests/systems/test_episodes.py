@@ -26,7 +26,8 @@ PHASES = ["settle", "observe_pick", "propose_pick", "execute_pick", "inspect", "
 
 def _gt_stack(task: str, seed: int, hint: bool | str = True):
     pick = GroundTruthPick()
-    place = GroundTruthPlace(hint is True, cone_hint_deg=15.0 if hint == "cone" else None)
+    place = GroundTruthPlace(hint is True, cone_hint_deg=15.0 if hint == "cone" else None,
+                             decoy_height=0.2 if task == "bottle_on_tray" else None)
     stack = build_full_stack(sample_task_scenario(task, seed), pick_proposer=pick, place_proposer=place,
                              num_candidates=6)
     pick.stack = place.stack = stack
@@ -40,7 +41,8 @@ def test_ground_truth_proposals_complete_the_episode(task, seed, hint):
     """The mug's place comes without an approach hint: the supervisor derives the threading direction
     from the clouds (within 15 deg of the true peg axis); or with a hint 15 deg off the peg axis, which
     it searches around (the chosen direction is one of the cone's); the bottle's comes with the
-    exact hint."""
+    exact hint, after a decoy 20 cm above the true release that looks ten times less like the
+    demonstrations (it is not tried)."""
     stack, place = _gt_stack(task, seed, hint)
     out = run_episode(stack, timeout_s=40.0)
     assert out["outcome"] == "success", out["reason"]
@@ -63,6 +65,9 @@ def test_ground_truth_proposals_complete_the_episode(task, seed, hint):
     assert 5.0 < out["sim_seconds"] < 40.0
     u = np.asarray(out["info"]["place_approach_W"])
     angle = np.degrees(np.arccos(np.clip(u @ place.true_approach / np.linalg.norm(u), -1.0, 1.0)))
+    if task == "bottle_on_tray":
+        assert out["info"]["place_index"] == 1, out["info"]
+        assert out["info"]["place_rejections"][0].startswith("candidate 0: unlike_demonstrations"), out["info"]
     if hint == "cone":
         cone = directions_around(place.given_hint)
         assert np.abs(cone - u / np.linalg.norm(u)).max(1).min() < 1e-3, (u, cone)  # 4-digit rounding

@@ -73,7 +73,7 @@ def test_proposer_errors_become_results():
 
 @pytest.mark.parametrize("field,value", [("period", 0.0), ("max_grasp_attempts", 0), ("closed_width", -1.0),
                                          ("num_candidates", 0), ("settle_time", -0.1), ("max_regrasps", -1),
-                                         ("regrasp_angle", -0.1)])
+                                         ("regrasp_angle", -0.1), ("place_energy_ratio", 0.5)])
 def test_supervisor_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
         SupervisorConfig(**{field: value})
@@ -144,3 +144,18 @@ def test_pick_candidates_near_a_tried_grasp_are_skipped():
     np.testing.assert_allclose(kept.scores, props.scores[[1, 2]])
     assert kept.info == {"template_energy": [2, 3], "seed": 7}
     assert Supervisor._away_from_tried(fake, props, ()) is props
+
+
+def test_place_candidates_unlike_the_demonstrations_are_not_tried():
+    """Energies above 3x the lowest of the call are rejected with their values; without energies, or
+    with ``place_energy_ratio=None``, nothing is."""
+    props = PoseProposals(_poses(4, 0.5), np.linspace(1.0, 0.7, 4), "place",
+                          {"template_energy": [0.4, 0.2, 0.61, 0.59]})
+    unlike = Supervisor._unlike_demos(SimpleNamespace(config=SupervisorConfig()), props)
+    assert sorted(unlike) == [2]
+    r = unlike[2]
+    assert r.index == 2 and r.reason.value == "unlike_demonstrations"
+    assert r.describe() == "candidate 2: unlike_demonstrations at proposal: template energy 0.61 > 3 x the lowest, 0.2"
+    assert Supervisor._unlike_demos(SimpleNamespace(config=SupervisorConfig(place_energy_ratio=None)), props) == {}
+    bare = PoseProposals(props.X_WG, props.scores, "place", {})
+    assert Supervisor._unlike_demos(SimpleNamespace(config=SupervisorConfig()), bare) == {}
