@@ -283,12 +283,13 @@ def contact_centroids(X: Tensor, tree: object, grasp_xyz: Tensor, radius: float)
     p = (torch.einsum("pij,mj->pmi", X[:, :3, :3], grasp_xyz) + X[:, None, :3, 3]).reshape(-1, 3)
     pts = p.numpy()
     w = torch.as_tensor(
-        tree.query_ball_point(pts, r=radius, return_length=True), dtype=torch.float64
+        tree.query_ball_point(pts, r=radius, return_length=True, workers=torch.get_num_threads()),
+        dtype=torch.float64,
     ).reshape(P, M)
     empty = w.sum(1) == 0
     if bool(empty.any()):
         rows = torch.nonzero(empty).flatten()
-        d, _ = tree.query(p.reshape(P, M, 3)[rows].reshape(-1, 3).numpy())
+        d, _ = tree.query(p.reshape(P, M, 3)[rows].reshape(-1, 3).numpy(), workers=torch.get_num_threads())
         d = torch.as_tensor(d, dtype=torch.float64).reshape(len(rows), M)
         w[rows] = torch.exp(-(((d - d.amin(1, keepdim=True)) / radius) ** 2))
     return (w @ grasp_xyz) / w.sum(1, keepdim=True)
@@ -424,7 +425,7 @@ def contact_gaps(X: Tensor, scene_xyz: Tensor, grasp_xyz: Tensor, max_points: in
     g = _thin(grasp_xyz, max_points)
     p = torch.einsum("pij,mj->pmi", X[:, :3, :3], g) + X[:, None, :3, 3]
     tree = cKDTree(scene_xyz.detach().to("cpu", torch.float64).numpy())
-    d, _ = tree.query(p.reshape(-1, 3).numpy())
+    d, _ = tree.query(p.reshape(-1, 3).numpy(), workers=torch.get_num_threads())
     return torch.as_tensor(d, dtype=torch.float64).reshape(X.shape[0], -1).amin(1)
 
 
