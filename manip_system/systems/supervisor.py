@@ -537,10 +537,10 @@ class Supervisor(LeafSystem):
         if ratio is None or energy is None or len(energy) != len(proposals):
             return {}
         e = np.asarray(energy, dtype=float)
-        limit = ratio * float(e.min())
+        lowest = float(e.min())
         return {int(i): Rejection(RejectReason.UNLIKE_DEMOS, "proposal", f"template energy {e[i]:.3g} > "
-                                  f"{ratio:g} x the lowest, {e.min():.3g}", None, int(i))
-                for i in np.flatnonzero(e > limit)}
+                                  f"{ratio:g} x the lowest, {lowest:.3g}", None, int(i))
+                for i in np.flatnonzero(e > ratio * lowest)}
 
     def _put_back_plan(self, context: Context, s: SupervisorState) -> Plan | Rejection:
         """Release the held object ``put_back_height`` above where it was grasped, coming from above
