@@ -8,9 +8,10 @@ continuous in y) and an attention gate ``a_j = σ(k_j + ρ_a(|y - p_j|) + τ_s(t
     geometry term  Σ_j c · (g_j ⊙ ρ_g(|y - p_j|)) ⊗ Y((y - p_j) / r_s)
 
 ``k_j``, ``g_j`` (linear in the node scalars) and the per-scale channel mix of ``h_j`` are
-precomputed once per scene (:meth:`SceneField.precompute`), so a query costs two gathers and a few
-multiply-adds per edge (the node term is a sparse-dense matrix product). Node terms of all scales sum into one descriptor; geometry terms are
-summed per scale, mixed per l and added; the result is gated per channel by the time embedding.
+precomputed once per scene (:meth:`SceneField.precompute`), so a query costs a few gathers and
+multiply-adds per edge; both neighbour sums are sparse (CSR) by dense matrix products. Node terms of
+all scales sum into one descriptor; geometry terms are summed per scale, mixed per l and added; the
+result is gated per channel by the time embedding.
 
 Grasp field. The grasp cloud O_e (in G) is reduced by farthest-point sampling to ``grasp_points``
 query points x_i; two convolutions (raw points → query points, query points → query points) give
@@ -22,6 +23,7 @@ O_e and are unchanged by its translation.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -44,6 +46,15 @@ from manip_system.learning.neighbors import farthest_point_sampling, radius
 def channel_gate(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
     """Scale every (channel, l) block of ``x [..., C, 9]`` by ``1 + g``, ``g [..., C, 3]`` (equivariant)."""
     return x * (1.0 + torch.index_select(g, -1, SLOT_INDEX.like_index(g)))
+
+
+def _csr(rows: torch.Tensor, cols: torch.Tensor, values: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+    """A CSR matrix from entries sorted by row (differentiable in ``values``)."""
+    crow = rows.new_zeros(shape[0] + 1)
+    torch.cumsum(torch.bincount(rows, minlength=shape[0]), 0, out=crow[1:])
+    with warnings.catch_warnings():  # torch flags CSR as beta once per process
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return torch.sparse_csr_tensor(crow, cols, values, shape, check_invariants=False)
 
 
 @dataclass
@@ -149,25 +160,31 @@ class SceneField(nn.Module):
             ``[Q, out_channels, 9]`` descriptors in the world frame's orientation.
         """
         Q, S, G = y.shape[0], self.n_scales, self.n_geo
+        # Edges come sorted by query, then node; nodes are stored scale by scale, so the edges of
+        # one (query, scale) pair are contiguous: both sums below are CSR products, no scatter.
         i, j = radius(y, nodes.positions, nodes.radius)
-        s = nodes.scale[j]
-        u = (y[i] - nodes.positions[j]) / nodes.radius[j, None]
+        s = torch.index_select(nodes.scale, 0, j)
+        u = (torch.index_select(y, 0, i) - torch.index_select(nodes.positions, 0, j)) / (
+            torch.index_select(nodes.radius, 0, j)[:, None]
+        )
         norm = torch.sqrt((u * u).sum(dim=1))
         rbf, cut = self.basis(norm), soft_cutoff(norm)
+        # radial attention and geometry weights of all scales in one product, then the edge's own
+        W = torch.cat([self.rad_att.T[:, :, None], self.rad_geo.view(-1, S, G)], 2)
+        radial = torch.gather(
+            (rbf @ W.view(-1, S * (1 + G))).view(-1, S, 1 + G), 1, s[:, None, None].expand(-1, 1, 1 + G)
+        )[:, 0]
         t_att = self.time_att(temb).reshape(-1)  # [B * S]
-        logit = nodes.keys[j] + (rbf * self.rad_att[s]).sum(-1) + t_att[batch[i] * S + s]
-        att = torch.sigmoid(logit) * cut
-        rho = torch.gather(
-            (rbf @ self.rad_geo).view(-1, S, G), 1, s[:, None, None].expand(-1, 1, G)
-        )
-        g = torch.index_select(nodes.geo, 0, j) * rho[:, 0] * cut[:, None]
-        E, C = j.shape[0], self.out_channels
-        # Node term Σ_j a_qj h_j as a sparse [Q, N] × dense [N, C·9] product: no per-edge copies.
-        N = nodes.features.shape[0]
-        A = torch.sparse_coo_tensor(torch.stack([i, j]), att, (Q, N), check_invariants=False)
-        x = torch.sparse.mm(A, nodes.features.view(N, C * 9)).view(Q, C, 9)
+        t_edge = torch.index_select(t_att, 0, torch.index_select(batch, 0, i) * S + s)
+        att = torch.sigmoid(torch.index_select(nodes.keys, 0, j) + radial[:, 0] + t_edge) * cut
+        g = torch.index_select(nodes.geo, 0, j) * radial[:, 1:] * cut[:, None]
+        E, C, N = j.shape[0], self.out_channels, nodes.features.shape[0]
+        # node term Σ_j a_qj h_j: sparse [Q, N] × dense [N, C·9]
+        x = (_csr(i, j, att, (Q, N)) @ nodes.features.view(N, C * 9)).view(Q, C, 9)
+        # geometry term: per (query, scale), the sum of the edges' g ⊗ Y
         geo_msg = (g[:, :, None] * spherical_harmonics9(u)[:, None, :]).view(E, G * 9)
-        geo = geo_msg.new_zeros(Q * S, G * 9).index_add_(0, i * S + s, geo_msg)
+        ones = _csr(i * S + s, torch.arange(E, device=j.device), att.new_ones(E), (Q * S, E))
+        geo = ones @ geo_msg
         x = (x + self.geo_mix(geo.view(Q, S * G, 9))) * self.norm
         g = self.time_gate(temb).view(-1, self.out_channels, 3)[batch]
         return channel_gate(x, g)
