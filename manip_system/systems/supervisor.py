@@ -80,7 +80,8 @@ class SupervisorConfig:
         period: update period [s] (proposals and planning run in this update).
         settle_time: wait before the first observation [s].
         num_candidates: K, candidates asked of the proposer per stage.
-        max_grasp_attempts: grasps tried (each with a new observation and proposals) before GRASP_FAILED.
+        max_grasp_attempts: grasps tried (each with a new observation and proposals) before GRASP_FAILED
+            (3: a third attempt picked 4 of the 10 bottles whose first two closed on nothing).
         min_scene_points: fewer scene points than this is EMPTY_CLOUD.
         min_grasp_points: fewer grasp-cloud points than this is EMPTY_CLOUD.
         closed_width: a measured finger separation below this [m] means the fingers closed on nothing.
@@ -103,7 +104,7 @@ class SupervisorConfig:
     period: float = 0.05
     settle_time: float = 0.3
     num_candidates: int = 10
-    max_grasp_attempts: int = 2
+    max_grasp_attempts: int = 3
     min_scene_points: int = 50
     min_grasp_points: int = 20
     closed_width: float = 0.003

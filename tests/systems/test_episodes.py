@@ -84,12 +84,12 @@ def test_grasp_on_nothing_is_retried_then_fails():
     pick = FixedProposer(X[None])
     stack = build_full_stack(sample_task_scenario("bottle_on_tray", 0), pick_proposer=pick,
                              place_proposer=FixedProposer(X[None], "place"))
-    out = run_episode(stack, timeout_s=30.0)
+    out = run_episode(stack, timeout_s=45.0)
     assert out["outcome"] == "grasp_failed", out["reason"]
-    assert "grasp 2 of 2 closed on nothing" in out["reason"]
-    assert len(pick.calls) == 2 and pick.calls[0][2] != pick.calls[1][2]  # re-proposed with a new seed
-    assert len(out["info"]["grasp_widths"]) == 2 and max(out["info"]["grasp_widths"]) < 0.003
-    assert [p[1] for p in out["phases"]].count("observe_pick") == 2  # re-observed
+    assert "grasp 3 of 3 closed on nothing" in out["reason"]
+    assert len(pick.calls) == 3 and len({c[2] for c in pick.calls}) == 3  # re-proposed with new seeds
+    assert len(out["info"]["grasp_widths"]) == 3 and max(out["info"]["grasp_widths"]) < 0.003
+    assert [p[1] for p in out["phases"]].count("observe_pick") == 3  # re-observed
     assert not out["pick_success"] and not out["success"]
 
 
