@@ -23,7 +23,9 @@ from manip_system.core import types as core_types
 from manip_system.core.config import ConfigError, load_dataclass
 from manip_system.learning import PointCloud, SceneEncoding, ScoreModel, ScoreModelConfig, diffusion
 from manip_system.learning.bench_model import synthetic_gripper, synthetic_scene
+from manip_system.learning.encoder import soft_cutoff, spherical_harmonics9
 from manip_system.learning.equivariance import assert_bi_equivariant, bi_equivariance_errors
+from manip_system.learning.field import channel_gate
 
 DATA = Path(__file__).parent / "data"
 
@@ -211,6 +213,53 @@ def test_field_is_continuous_in_the_pose(clouds):
         assert float(jumps) < 0.05 * float(s.abs().max())
         assert float(s.abs().max()) > 0  # the path crosses the scene
 
+
+
+def _dense_scene_field(field, y, batch, temb, nodes):
+    """The scene field's formula over all (query, node) pairs at once, masked by the radii."""
+    S, G = field.n_scales, field.n_geo
+    d = y[:, None, :] - nodes.positions[None]  # [Q, N, 3]
+    u = d / nodes.radius[None, :, None]
+    norm = torch.linalg.vector_norm(u, dim=-1)
+    inside = (torch.linalg.vector_norm(d, dim=-1) < nodes.radius[None]).to(y.dtype)
+    rbf, cut = field.basis(norm.reshape(-1)), soft_cutoff(norm) * inside  # [Q*N, n], [Q, N]
+    rbf = rbf.view(*norm.shape, -1)
+    onehot = torch.nn.functional.one_hot(nodes.scale, S).to(y.dtype)  # [N, S]
+    rad_att = torch.einsum("qnk,sk,ns->qn", rbf, field.rad_att, onehot)
+    t_att = field.time_att(temb)[batch] @ onehot.T  # [Q, N]
+    att = torch.sigmoid(nodes.keys[None] + rad_att + t_att) * cut
+    x = torch.einsum("qn,ncm->qcm", att, nodes.features)
+    rho = torch.einsum("qnk,ksg,ns->qng", rbf, field.rad_geo.view(-1, S, G), onehot)
+    g = nodes.geo[None] * rho * cut[..., None]  # [Q, N, G]
+    Y = spherical_harmonics9(u.reshape(-1, 3)).view(*norm.shape, 9)
+    geo = torch.einsum("qng,qnm,ns->qsgm", g, Y, onehot).reshape(y.shape[0], S * G, 9)
+    x = (x + field.geo_mix(geo)) * field.norm
+    return channel_gate(x, field.time_gate(temb).view(-1, field.out_channels, 3)[batch])
+
+
+def test_scene_field_equals_its_formula_over_all_pairs(clouds, poses):
+    """The sparse sums (CSR over sorted edges) equal a dense evaluation, values and gradients."""
+    (scene, grasp), (X, t) = clouds, poses
+    model = _model()
+    field = model.scene_field
+    enc = model.encode_scene(scene)
+    points = model.encode_grasp(grasp).points
+    y = (points[None] @ X[:, :3, :3].transpose(1, 2) + (X[:, :3, 3] - enc.centroid)[:, None]).reshape(-1, 3)
+    batch = torch.arange(X.shape[0]).repeat_interleave(points.shape[0])
+    temb = model.time_embedding(t)
+    probe = torch.randn(y.shape[0], field.out_channels, 9, generator=torch.Generator().manual_seed(5),
+                        dtype=torch.float64)
+    outs, grads = [], []
+    for f in (field, lambda *a: _dense_scene_field(field, *a)):
+        model.zero_grad()
+        out = f(y, batch, temb.detach(), enc.nodes)
+        (out * probe).sum().backward(retain_graph=True)
+        outs.append(out.detach())
+        grads.append(torch.cat([p.grad.flatten() for p in field.parameters() if p.grad is not None]))
+    assert float(outs[1].abs().max()) > 1e-2  # the queries meet the scene
+    assert torch.allclose(outs[0], outs[1], rtol=1e-10, atol=1e-12)
+    assert grads[0].shape == grads[1].shape and float(grads[1].abs().max()) > 1e-3
+    assert torch.allclose(grads[0], grads[1], rtol=1e-9, atol=1e-12)
 
 def test_single_point_and_coincident_points_are_finite(poses):
     model = _model()
