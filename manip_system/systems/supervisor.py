@@ -7,8 +7,9 @@ Phases (:class:`Phase`)::
       -> PROPOSE_PLACE (propose, choose approach, plan) -> EXECUTE_PLACE (place, open, retreat) -> DONE
 
 Every path ends in DONE with a typed :class:`Outcome` and a reason. Planning failures move on to the
-next candidate (``Planner.filter_candidates``); a grasp that closed on nothing is retried with a new
-observation and new proposals (``max_grasp_attempts``); losing the object later ends with GRASP_LOST.
+next candidate (``Planner.filter_candidates``); a grasp that closed on nothing, or a pick search in
+which no candidate had a plan, is retried with a new observation and new proposals
+(``max_grasp_attempts``); losing the object later ends with GRASP_LOST.
 When no place candidate has a plan (the grasp taken may leave every release out of the arm's reach),
 the object is put back where it was picked and picked again, away from that grasp (``max_regrasps``):
 EXECUTE_PLACE then returns to OBSERVE_PICK instead of DONE.
@@ -80,8 +81,11 @@ class SupervisorConfig:
         period: update period [s] (proposals and planning run in this update).
         settle_time: wait before the first observation [s].
         num_candidates: K, candidates asked of the proposer per stage.
-        max_grasp_attempts: grasps tried (each with a new observation and proposals) before GRASP_FAILED
-            (3: a third attempt picked 4 of the 10 bottles whose first two closed on nothing).
+        max_grasp_attempts: pick attempts, each with a new observation and proposals (a new seed): a
+            grasp that closed on nothing uses one, and so does a pick search in which no candidate had a
+            plan; the last ends with GRASP_FAILED / NO_FEASIBLE_PICK. With 3, a third grasp picked 4 of
+            10 bottles whose first two closed on nothing, and searching again after a search without a
+            plan rescued 2 of 14 episodes that had ended NO_FEASIBLE_PICK.
         min_scene_points: fewer scene points than this is EMPTY_CLOUD.
         min_grasp_points: fewer grasp-cloud points than this is EMPTY_CLOUD.
         closed_width: a measured finger separation below this [m] means the fingers closed on nothing.
@@ -346,8 +350,12 @@ class Supervisor(LeafSystem):
             rej = [r.describe() for r in out.rejections]
             s = self._info(s, pick_rejections=s.info.get("pick_rejections", []) + [rej])
             if not out.success:
+                if s.attempt - s.regrasps < cfg.max_grasp_attempts:  # look again, with a new seed
+                    return self._goto(s, P.OBSERVE_PICK, t, attempt=s.attempt + 1, proposal_request=None,
+                                      observation_request=ObservationRequest())
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PICK, f"no pick candidate of {len(proposals)} "
-                                    f"had a plan: {_describe(out.rejections)}")
+                                    f"had a plan in attempt {s.attempt - s.regrasps} of "
+                                    f"{cfg.max_grasp_attempts}: {_describe(out.rejections)}")
             self._draw_plan("pick_plan", out.plan, out.plan.key_pose("grasp").X_WG)
             s = self._info(s, pick_index=out.index, pick_X_WG=out.plan.key_pose("grasp").X_WG.tolist())
             return self._goto(s, P.EXECUTE_PICK, t, proposals=proposals, plan=out.plan, plan_sent=t,

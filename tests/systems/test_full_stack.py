@@ -1,6 +1,6 @@
 """The full-stack diagram: it builds from each task's scenario, and the supervisor's transitions on
 fixed inputs (stub proposers): a failed plan moves to the next candidate, an empty cloud ends with its
-reason, only infeasible proposals end with NO_FEASIBLE_PICK, and a proposer error ends cleanly."""
+reason, only infeasible proposals end with NO_FEASIBLE_PICK (after every pick attempt), and a proposer error ends cleanly."""
 
 from __future__ import annotations
 
@@ -98,13 +98,16 @@ def test_only_infeasible_proposals_end_with_no_feasible_pick():
     meshcat = start_meshcat()
     stack = build_full_stack(sample_task_scenario("bottle_on_tray", 1), pick_proposer=pick,
                              place_proposer=FixedProposer(_far_poses(1), "place"), num_candidates=3, meshcat=meshcat)
-    out = run_episode(stack, timeout_s=5.0)
+    out = run_episode(stack, timeout_s=10.0)
     # Meshcat shows the fused cloud and every candidate as a triad.
     assert meshcat.HasPath("supervisor/scene_cloud")
     assert all(meshcat.HasPath(f"supervisor/pick_candidates/{i:03d}/z") for i in range(3))
     assert out["outcome"] == "no_feasible_pick", out["reason"]
-    assert out["reason"].startswith("no pick candidate of 3 had a plan: candidate 0: ")
-    assert len(out["info"]["pick_rejections"][0]) == 3 and len(pick.calls) == 1
+    # A search without a plan uses a pick attempt: observed and proposed again, with a new seed.
+    assert out["reason"].startswith("no pick candidate of 3 had a plan in attempt 3 of 3: candidate 0: ")
+    assert [len(r) for r in out["info"]["pick_rejections"]] == [3, 3, 3]
+    assert len(pick.calls) == 3 and len({c[2] for c in pick.calls}) == 3
+    assert [p[1] for p in out["phases"]].count("observe_pick") == 3 and out["info"]["grasp_attempts"] == 3
     assert set(out["timings"]) >= {"perception", "proposal", "planning", "execution"}
     assert out["timings"]["perception"] > 0 and out["timings"]["planning"] > 0
 
