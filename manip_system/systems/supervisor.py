@@ -189,6 +189,11 @@ class SupervisorState:
     def done(self) -> bool:
         return self.phase is Phase.DONE
 
+    @property
+    def pick_attempt(self) -> int:
+        """Pick attempts begun, put-backs not counted (what ``max_grasp_attempts`` bounds)."""
+        return self.attempt - self.regrasps
+
 
 def _describe(rejections: tuple[Rejection, ...], n: int = 3) -> str:
     return "; ".join(r.describe() for r in rejections[:n]) + (f"; ... ({len(rejections)} in all)"
@@ -287,6 +292,11 @@ class Supervisor(LeafSystem):
         return self._goto(s, Phase.DONE, t, outcome=outcome, reason=reason, observation_request=None,
                           proposal_request=None)
 
+    def _pick_again(self, s: SupervisorState, t: float, **kw) -> SupervisorState:
+        """Begin the next pick attempt: a new observation, then proposals with the next seed."""
+        return self._goto(s, Phase.OBSERVE_PICK, t, attempt=s.attempt + 1, proposal_request=None,
+                          observation_request=ObservationRequest(), **kw)
+
     def _add_time(self, s: SupervisorState, key: str, seconds: float) -> SupervisorState:
         return replace(s, timings={**s.timings, key: s.timings[key] + seconds})
 
@@ -350,11 +360,10 @@ class Supervisor(LeafSystem):
             rej = [r.describe() for r in out.rejections]
             s = self._info(s, pick_rejections=s.info.get("pick_rejections", []) + [rej])
             if not out.success:
-                if s.attempt - s.regrasps < cfg.max_grasp_attempts:  # look again, with a new seed
-                    return self._goto(s, P.OBSERVE_PICK, t, attempt=s.attempt + 1, proposal_request=None,
-                                      observation_request=ObservationRequest())
+                if s.pick_attempt < cfg.max_grasp_attempts:
+                    return self._pick_again(s, t)
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PICK, f"no pick candidate of {len(proposals)} "
-                                    f"had a plan in attempt {s.attempt - s.regrasps} of "
+                                    f"had a plan in attempt {s.pick_attempt} of "
                                     f"{cfg.max_grasp_attempts}: {_describe(out.rejections)}")
             self._draw_plan("pick_plan", out.plan, out.plan.key_pose("grasp").X_WG)
             s = self._info(s, pick_index=out.index, pick_X_WG=out.plan.key_pose("grasp").X_WG.tolist())
@@ -371,12 +380,11 @@ class Supervisor(LeafSystem):
             s = self._info(s, grasp_widths=s.info.get("grasp_widths", []) + [round(width, 5)])
             if not self._holding(width):
                 what = "closed on nothing" if width <= cfg.closed_width else "did not close"
-                if s.attempt - s.regrasps >= cfg.max_grasp_attempts:
-                    return self._finish(s, t, Outcome.GRASP_FAILED, f"grasp {s.attempt - s.regrasps} of "
+                if s.pick_attempt >= cfg.max_grasp_attempts:
+                    return self._finish(s, t, Outcome.GRASP_FAILED, f"grasp {s.pick_attempt} of "
                                         f"{cfg.max_grasp_attempts}"
                                         f" {what} (finger separation {width * 1000:.1f} mm)")
-                return self._goto(s, P.OBSERVE_PICK, t, attempt=s.attempt + 1,
-                                  observation_request=ObservationRequest())
+                return self._pick_again(s, t)
             if not cfg.inspect:
                 return self._goto(s, P.INSPECT, t, plan_sent=-np.inf)
             t0 = time.perf_counter()
@@ -461,8 +469,7 @@ class Supervisor(LeafSystem):
             if motion == "running":
                 return s
             if s.putting_back:
-                return self._goto(s, P.OBSERVE_PICK, t, attempt=s.attempt + 1, putting_back=False, pick_plan=None,
-                                  observation_request=ObservationRequest())
+                return self._pick_again(s, t, putting_back=False, pick_plan=None)
             return self._finish(s, t, Outcome.SUCCESS, "placed, released and retreated")
         raise ValueError(f"unknown phase {s.phase}")
 

@@ -214,7 +214,6 @@ def test_field_is_continuous_in_the_pose(clouds):
         assert float(s.abs().max()) > 0  # the path crosses the scene
 
 
-
 def _dense_scene_field(field, y, batch, temb, nodes):
     """The scene field's formula over all (query, node) pairs at once, masked by the radii."""
     S, G = field.n_scales, field.n_geo
@@ -260,6 +259,7 @@ def test_scene_field_equals_its_formula_over_all_pairs(clouds, poses):
     assert torch.allclose(outs[0], outs[1], rtol=1e-10, atol=1e-12)
     assert grads[0].shape == grads[1].shape and float(grads[1].abs().max()) > 1e-3
     assert torch.allclose(grads[0], grads[1], rtol=1e-9, atol=1e-12)
+
 
 def test_single_point_and_coincident_points_are_finite(poses):
     model = _model()
