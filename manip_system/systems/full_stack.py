@@ -164,7 +164,7 @@ def build_full_stack(
     opening = GRASP_OPENING[task]
     grasp_pick = gripper_cloud(station.plant, station.scene_graph, station.robot.wsg, opening)
     supervisor = builder.AddNamedSystem("supervisor", Supervisor(
-        planner, grasp_pick, opening=opening, config=sup_cfg, meshcat=meshcat))
+        planner, grasp_pick, opening=opening, config=sup_cfg, meshcat=meshcat, floor_z=scenario.table.top_z))
     builder.Connect(st.GetOutputPort("iiwa.position_measured"), supervisor.GetInputPort("iiwa.position_measured"))
     builder.Connect(st.GetOutputPort("wsg.state_measured"), supervisor.GetInputPort("wsg.state_measured"))
     builder.Connect(executor.GetOutputPort("iiwa.position"), supervisor.GetInputPort("iiwa.position_commanded"))

@@ -80,7 +80,12 @@ class SupervisorConfig:
     Attributes:
         period: update period [s] (proposals and planning run in this update).
         settle_time: wait before the first observation [s].
-        num_candidates: K, candidates asked of the proposer per stage.
+        num_candidates: K, candidates planned per stage (the proposer's best).
+        proposal_pool: candidates asked of the proposer per stage when the supervisor has a floor
+            (``Supervisor(floor_z=...)``); the first ``num_candidates`` above it are planned. The
+            ranking is a prefix order, so with none below the floor these are the proposer's top K.
+        floor_margin: a candidate whose grasp cloud reaches more than this below the floor is
+            skipped [m].
         max_grasp_attempts: pick attempts, each with a new observation and proposals (a new seed): a
             grasp that closed on nothing uses one, and so does a pick search in which no candidate had a
             plan; the last ends with GRASP_FAILED / NO_FEASIBLE_PICK. With 3, a third grasp picked 4 of
@@ -108,6 +113,8 @@ class SupervisorConfig:
     period: float = 0.05
     settle_time: float = 0.3
     num_candidates: int = 10
+    proposal_pool: int = 30
+    floor_margin: float = 0.01
     max_grasp_attempts: int = 3
     min_scene_points: int = 50
     min_grasp_points: int = 20
@@ -130,12 +137,12 @@ class SupervisorConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"SupervisorConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("settle_time", "inspect_settle", "min_scene_points", "min_grasp_points", "seed",
-                     "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height"):
+                     "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height", "floor_margin"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.place_energy_ratio is not None and not self.place_energy_ratio >= 1:
             raise ValueError(f"SupervisorConfig.place_energy_ratio must be >= 1 or None, got {self.place_energy_ratio}")
-        for name in ("num_candidates", "max_grasp_attempts", "num_approaches"):
+        for name in ("num_candidates", "proposal_pool", "max_grasp_attempts", "num_approaches"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 1, got {getattr(self, name)}")
 
@@ -218,6 +225,11 @@ class Supervisor(LeafSystem):
         opening: finger separation [m] of the pick approach.
         config: supervisor settings.
         meshcat: when given, clouds, candidates, the chosen poses and planned paths are drawn.
+        floor_z: height in W of the support nothing can go through (the table top), or None. With
+            it, ``proposal_pool`` candidates are asked for and the first ``num_candidates`` at which
+            the grasp cloud stays above the floor are planned: an equivariant model cannot tell a
+            release above a thin tray from its mirror image under it (the table itself lies below
+            the perception crop), and on raised trays it ranked such releases first.
     """
 
     def __init__(
@@ -228,6 +240,7 @@ class Supervisor(LeafSystem):
         opening: float,
         config: SupervisorConfig | None = None,
         meshcat: Any = None,
+        floor_z: float | None = None,
     ) -> None:
         super().__init__()
         if pick_grasp_cloud.frame != "G" or len(pick_grasp_cloud) == 0:
@@ -239,6 +252,9 @@ class Supervisor(LeafSystem):
         self.opening = float(opening)
         self.config = config or SupervisorConfig()
         self.meshcat = meshcat
+        if floor_z is not None and not np.isfinite(floor_z):
+            raise ValueError(f"floor_z must be a finite height [m] or None, got {floor_z}")
+        self.floor_z = None if floor_z is None else float(floor_z)
         self._q_meas = self.DeclareVectorInputPort("iiwa.position_measured", 7)
         self._q_cmd = self.DeclareVectorInputPort("iiwa.position_commanded", 7)
         self._wsg = self.DeclareVectorInputPort("wsg.state_measured", 2)
@@ -254,6 +270,12 @@ class Supervisor(LeafSystem):
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(SupervisorState()),
                                        lambda c, o: o.set_value(self.status(c)), ticket)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.config.period, 0.0, self._update)
+
+    @property
+    def _num_asked(self) -> int:
+        """Candidates asked of the proposer per stage."""
+        cfg = self.config
+        return cfg.num_candidates if self.floor_z is None else max(cfg.num_candidates, cfg.proposal_pool)
 
     def _make_calc(self, attr: str):
         def calc(context: Context, output) -> None:
@@ -336,7 +358,7 @@ class Supervisor(LeafSystem):
                 return self._finish(s, t, Outcome.EMPTY_CLOUD, f"scene cloud has {len(obs.scene)} points "
                                     f"(< {cfg.min_scene_points}) before the pick")
             req = ProposalRequest("pick", obs.scene, self.pick_grasp_cloud, cfg.seed + 1000 * s.attempt,
-                                  cfg.num_candidates)
+                                  self._num_asked)
             return self._goto(s, P.PROPOSE_PICK, t, scene=obs.scene, proposal_request=req)
 
         if s.phase is P.PROPOSE_PICK:
@@ -347,11 +369,16 @@ class Supervisor(LeafSystem):
             if res.proposals is None or len(res.proposals) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PICK,
                                     f"the pick proposer returned no candidates{': ' + res.error if res.error else ''}")
-            self._draw_poses("pick_candidates", res.proposals.X_WG)
-            proposals = self._away_from_tried(res.proposals, s.grasps_tried)
-            if len(proposals) == 0:
+            away = self._away_from_tried(res.proposals, s.grasps_tried)
+            if len(away) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE, f"every pick candidate of {len(res.proposals)} "
                                     "is near a grasp from which no place had a plan")
+            proposals, below = self._above_floor(away, self.pick_grasp_cloud.xyz)
+            s = self._info(s, pick_below_floor=s.info.get("pick_below_floor", []) + [below])
+            if len(proposals) == 0:
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PICK, f"every pick candidate of {len(away)} puts "
+                                    "the gripper below the floor")
+            self._draw_poses("pick_candidates", proposals.X_WG)
             t0 = time.perf_counter()
             q = np.asarray(self._q_cmd.Eval(context), dtype=float)
             out = self.planner.filter_candidates(proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
@@ -426,7 +453,7 @@ class Supervisor(LeafSystem):
                 return self._finish(s, t, Outcome.EMPTY_CLOUD, f"place observation has {len(obs.scene)} scene "
                                     f"and {len(obs.grasp)} grasp points")
             req = ProposalRequest("place", obs.scene, obs.grasp, cfg.seed + 1000 * s.attempt + 1,
-                                  cfg.num_candidates)
+                                  self._num_asked)
             return self._goto(s, P.PROPOSE_PLACE, t, scene=obs.scene, grasp=obs.grasp, proposal_request=req)
 
         if s.phase is P.PROPOSE_PLACE:
@@ -437,14 +464,20 @@ class Supervisor(LeafSystem):
             if res.proposals is None or len(res.proposals) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
                                     f"the place proposer returned no candidates{': ' + res.error if res.error else ''}")
-            self._draw_poses("place_candidates", res.proposals.X_WG)
+            proposals, below = self._above_floor(res.proposals, s.grasp.xyz)
+            s = self._info(s, place_below_floor=s.info.get("place_below_floor", []) + [below])
+            if len(proposals) == 0:
+                return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
+                                    f"every place candidate of {len(res.proposals)} puts the gripper or the "
+                                    "held object below the floor")
+            self._draw_poses("place_candidates", proposals.X_WG)
             t0 = time.perf_counter()
-            plan, index, approach, rejections = self._plan_place(context, s, res.proposals)
+            plan, index, approach, rejections = self._plan_place(context, s, proposals)
             s = self._add_time(s, "planning", time.perf_counter() - t0)
             s = self._info(s, place_rejections=[r.describe() for r in rejections],
-                           place_template_energy=res.proposals.info.get("template_energy"))
+                           place_template_energy=proposals.info.get("template_energy"))
             if plan is None:
-                reason = f"no place candidate of {len(res.proposals)} had a plan: {_describe(tuple(rejections))}"
+                reason = f"no place candidate of {len(proposals)} had a plan: {_describe(tuple(rejections))}"
                 if s.regrasps >= cfg.max_regrasps:
                     return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE, reason)
                 t0 = time.perf_counter()
@@ -459,7 +492,7 @@ class Supervisor(LeafSystem):
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
                            place_X_WG=plan.key_pose("place").X_WG.tolist())
-            return self._goto(s, P.EXECUTE_PLACE, t, proposals=res.proposals, plan=plan, plan_sent=t,
+            return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
 
         if s.phase is P.EXECUTE_PLACE:
@@ -578,13 +611,22 @@ class Supervisor(LeafSystem):
             near = np.linalg.norm(X[:, :3, 3] - X_t[:3, 3], axis=1) < self.config.regrasp_distance
             cos = (np.einsum("kij,ij->k", X[:, :3, :3], X_t[:3, :3]) - 1.0) / 2.0
             keep &= ~(near & (np.arccos(np.clip(cos, -1.0, 1.0)) < self.config.regrasp_angle))
-        if keep.all():
-            return proposals
-        idx, K = np.flatnonzero(keep), len(X)
-        # per-candidate diagnostics (lists of length K) follow the kept candidates
-        info = {k: ([v[i] for i in idx] if isinstance(v, (list, tuple, np.ndarray)) and len(v) == K else v)
-                for k, v in proposals.info.items()}
-        return PoseProposals(X[idx], np.asarray(proposals.scores)[idx], proposals.stage, info)
+        return proposals if keep.all() else proposals.take(np.flatnonzero(keep))
+
+    def _above_floor(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray) -> tuple[PoseProposals, int]:
+        """The first ``num_candidates`` of ``proposals`` at which the grasp cloud stays above the
+        floor (no point lower than ``floor_margin`` under ``floor_z``), order kept, and the number of
+        candidates skipped before them for going below it."""
+        K = self.config.num_candidates
+        if self.floor_z is None or len(grasp_xyz_G) == 0:
+            return (proposals if len(proposals) <= K else proposals.take(np.arange(K))), 0
+        X = np.asarray(proposals.X_WG)
+        # lowest world height of the grasp cloud at each candidate
+        low = np.min(np.einsum("kj,mj->km", X[:, 2, :3], grasp_xyz_G), axis=1) + X[:, 2, 3]
+        above = np.flatnonzero(low >= self.floor_z - self.config.floor_margin)
+        kept = above[:K]
+        below = int(kept[-1] + 1 - len(kept)) if len(kept) else len(X)
+        return proposals.take(kept), below
 
     def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
         """Directions of the final placing motion to try at ``X_WG``: the least blocked of the fixed
