@@ -73,7 +73,8 @@ def test_proposer_errors_become_results():
 
 @pytest.mark.parametrize("field,value", [("period", 0.0), ("max_grasp_attempts", 0), ("closed_width", -1.0),
                                          ("num_candidates", 0), ("settle_time", -0.1), ("max_regrasps", -1),
-                                         ("regrasp_angle", -0.1), ("place_energy_ratio", 0.5)])
+                                         ("regrasp_angle", -0.1), ("place_energy_ratio", 0.5),
+                                         ("proposal_pool", 0), ("floor_margin", -0.01)])
 def test_supervisor_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
         SupervisorConfig(**{field: value})
@@ -144,6 +145,36 @@ def test_pick_candidates_near_a_tried_grasp_are_skipped():
     np.testing.assert_allclose(kept.scores, props.scores[[1, 2]])
     assert kept.info == {"template_energy": [2, 3], "seed": 7}
     assert Supervisor._away_from_tried(fake, props, ()) is props
+
+
+def test_candidates_that_put_the_grasp_cloud_below_the_floor_are_skipped():
+    """With a floor at z = 0 (1 cm margin) and a grasp cloud reaching 5 cm along +z_G, a top-down
+    pose needs its origin 4 cm up; the first ``num_candidates`` above are kept in order with their
+    info, and the count says how many were skipped before them. Without a floor: the first K."""
+    top_down, upright = np.diag([1.0, -1.0, -1.0]), np.eye(3)
+    grasp = np.stack([np.zeros(20), np.zeros(20), np.linspace(0.0, 0.05, 20)], axis=1)
+    rows = [(top_down, 0.3), (top_down, 0.0), (upright, -0.13), (top_down, 0.045), (upright, 0.3),
+            (top_down, 0.0399), (top_down, 0.2)]
+    X = np.tile(np.eye(4), (len(rows), 1, 1))
+    for k, (R, z) in enumerate(rows):
+        X[k, :3, :3], X[k, 2, 3] = R, z
+    props = PoseProposals(X, np.linspace(1.0, 0.4, len(rows)), "place",
+                          {"template_energy": list(range(len(rows))), "distinct": 5})
+    fake = SimpleNamespace(config=SupervisorConfig(num_candidates=3), floor_z=0.0)
+    kept, below = Supervisor._above_floor(fake, props, grasp)
+    np.testing.assert_array_equal(kept.X_WG, X[[0, 3, 4]])
+    np.testing.assert_allclose(kept.scores, props.scores[[0, 3, 4]])
+    assert kept.info == {"template_energy": [0, 3, 4], "distinct": 5} and below == 2
+    fake.config = SupervisorConfig(num_candidates=10)
+    kept, below = Supervisor._above_floor(fake, props, grasp)
+    assert len(kept) == 4 and below == 3  # index 5 reaches 1.01 cm under the floor
+    fake.floor_z = 0.5  # everything is under it
+    kept, below = Supervisor._above_floor(fake, props, grasp)
+    assert len(kept) == 0 and below == len(rows)
+    fake.floor_z, fake.config = None, SupervisorConfig(num_candidates=3)
+    kept, below = Supervisor._above_floor(fake, props, grasp)
+    np.testing.assert_array_equal(kept.X_WG, X[:3])
+    assert kept.info["template_energy"] == [0, 1, 2] and below == 0
 
 
 def test_place_candidates_unlike_the_demonstrations_are_not_tried():
