@@ -51,6 +51,9 @@ class PlannerConfig:
             learned mug default from 9/10 to 7/10; with the cap, the same ten episodes planned in at
             most 39 s (median 6 s) without a budget. A budget bounds an episode's wall time but
             costs successes and makes outcomes depend on the machine's load.
+        grasp_centering: pick candidates are moved along y_G to the middle of the scene points
+            between the finger pads, by at most this much [m] (:mod:`~manip_system.planning.centering`,
+            :meth:`Planner.center_grasps`); 0 disables it.
         seed: seed of the random IK seeds.
     """
 
@@ -78,6 +81,7 @@ class PlannerConfig:
     use_trajopt: bool = True
     try_flipped_place: bool = True
     candidate_budget: float = 0.0
+    grasp_centering: float = 0.02
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -91,7 +95,7 @@ class PlannerConfig:
         non_negative = (
             "pregrasp_offset", "lift_height", "preplace_offset", "retreat_offset", "min_distance",
             "cloud_margin", "grasp_width_closed", "gripper_dwell", "lift_contact_zone", "place_contact_zone",
-            "candidate_budget",
+            "candidate_budget", "grasp_centering",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0:

@@ -24,6 +24,7 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
+from manip_system.planning.centering import PadRegion, center_along_pads
 from manip_system.planning.collision import CollisionModel, ObstacleCloud, points_in_box
 from manip_system.planning.ik import IkResult, IkSolver, RejectReason
 from manip_system.planning.limits import JointLimits, iiwa14_limits
@@ -97,6 +98,27 @@ class Planner:
             X[2, 3] = 0.5 * (z_hi + z_lo)
             self._corridors[key] = (X, np.array([max(half_x, 1e-3), 0.06, 0.5 * (z_hi - z_lo)]))
         return self._corridors[key]
+
+    def pad_region(self, width: float) -> PadRegion:
+        """Where, in G, the points the pads close on lie at finger separation ``width``: between the
+        finger spheres along x_G, the last 4 cm of the fingers along z_G."""
+        c, r, names = self.model.gripper_spheres_G(width)
+        fingers = np.array([n != "body" for n in names])
+        z_tip = float(np.max(c[fingers, 2] + r[fingers]))
+        X_GC, half = self.corridor(width)
+        return PadRegion(half_x=float(half[0]), z_range=(z_tip - 0.04, z_tip))
+
+    def center_grasps(self, X_WG: np.ndarray, xyz_W: np.ndarray, width: float | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Grasps ``X_WG [K, 4, 4]`` moved along y_G to the middle of the points of ``xyz_W`` (the
+        full-resolution scene cloud) between the pads (:func:`center_along_pads`, at most
+        ``config.grasp_centering``): ``(X_WG [K, 4, 4], shifts [K] m)``; unchanged when it is 0."""
+        X_WG = validate_poses(X_WG, "X_WG")
+        if self.config.grasp_centering <= 0 or xyz_W is None or len(xyz_W) == 0:
+            return X_WG, np.zeros(len(X_WG))
+        region = self.pad_region(self.config.grasp_width_open if width is None else _as_width(width))
+        out = [center_along_pads(X, xyz_W, region, max_shift=self.config.grasp_centering) for X in X_WG]
+        return np.stack([X for X, _ in out]), np.array([d for _, d in out])
 
     # -- scene cloud ------------------------------------------------------------------------
     def obstacle_cloud(self, xyz_W: np.ndarray | None, q_current: np.ndarray) -> ObstacleCloud | None:

@@ -380,6 +380,10 @@ class Supervisor(LeafSystem):
                                     "the gripper below the floor")
             self._draw_poses("pick_candidates", proposals.X_WG)
             t0 = time.perf_counter()
+            X_centered, shifts = self.planner.center_grasps(proposals.X_WG, s.scene.xyz, self.opening)
+            proposals = dataclasses.replace(proposals, X_WG=X_centered)
+            s = self._info(s, pick_centering_mm=s.info.get("pick_centering_mm", []) + [
+                [round(1000 * float(d), 1) for d in shifts]])
             q = np.asarray(self._q_cmd.Eval(context), dtype=float)
             out = self.planner.filter_candidates(proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
                                                  opening=self.opening)

@@ -238,3 +238,28 @@ def test_filter_stops_at_the_candidate_budget(fresh_planner):
     assert "candidate_budget" in res.rejections[1].detail
     with pytest.raises(ValueError, match="candidate_budget"):
         dataclasses.replace(config, candidate_budget=-1.0)
+
+
+def test_pick_candidates_are_centered_between_the_pads(fresh_planner):
+    """The pads' region comes from the WSG's own spheres (free space between the fingers at the
+    opening, the last 4 cm of the fingers); a cap 1.4 cm off along y_G is centered to within 3 mm."""
+    region = fresh_planner.pad_region(0.09)
+    assert 0.03 < region.half_x < 0.045 and region.z_range[1] - region.z_range[0] == pytest.approx(0.04)
+    assert -0.01 < region.z_range[1] < 0.03  # the fingertips are at G's origin, within a centimetre or two
+    rng = np.random.default_rng(1)
+    phi, z = rng.uniform(0, 2 * np.pi, 2000), rng.uniform(-0.01, 0.01, 2000)
+    cap = np.stack([0.55 + 0.015 * np.cos(phi), 0.015 * np.sin(phi), 0.2 + z], axis=1)
+    X = np.tile(np.eye(4), (2, 1, 1))
+    X[:, :3, :3] = np.diag([1.0, -1.0, -1.0])
+    X[:, :3, 3] = [(0.55, 0.014, 0.2), (0.55, 0.0, 0.2)]
+    out, shifts = fresh_planner.center_grasps(X, cap, 0.09)
+    np.testing.assert_allclose(out[:, 1, 3], 0.0, atol=0.003)
+    assert shifts[0] == pytest.approx(0.014, abs=0.003) and abs(shifts[1]) < 0.003
+    config = fresh_planner.config
+    try:  # disabled: the candidates come back as they were
+        fresh_planner.config = dataclasses.replace(config, grasp_centering=0.0)
+        same, zero = fresh_planner.center_grasps(X, cap, 0.09)
+    finally:
+        fresh_planner.config = config
+    np.testing.assert_array_equal(same, X)
+    assert not zero.any()
