@@ -13,6 +13,9 @@ which no candidate had a plan, is retried with a new observation and new proposa
 When no place candidate has a plan (the grasp taken may leave every release out of the arm's reach),
 the object is put back where it was picked and picked again, away from that grasp (``max_regrasps``):
 EXECUTE_PLACE then returns to OBSERVE_PICK instead of DONE.
+Before planning, candidates whose grasp cloud would reach below the table (``floor_z``) are
+skipped, from a pool larger than the K planned, and pick candidates are centered along the finger
+pads on the observed points between them (``Planner.center_grasps``).
 Grasps are judged from the measured WSG finger separation only. Proposals, planning and observations
 run inside the periodic unrestricted update (``period``, default 20 Hz); the requests go out on the
 ``observation_request`` / ``proposal_request`` outputs and the answers are read one period later.
