@@ -1,10 +1,11 @@
 """Centering a parallel-jaw grasp on what lies between the finger pads.
 
 The WSG's pads are 2 cm wide along y_G, and a proposal a centimetre or two off an object's axis
-along y_G holds it by the pads' edge: the object pivots or slips out while it is carried (in 50 full-stack
-episodes on unseen bottle poses, the 8 grasps later lost were 1.3-3.4 cm off the cap's axis
-sideways, most of those kept under 1.2 cm). :func:`center_along_pads` moves the grasp along y_G to the middle of the observed points in the
-pads' reach, a geometric refinement any parallel-jaw planner can make from the scene cloud alone.
+along y_G holds it by the pads' edge: the object pivots or slips out while it is carried (in 50
+full-stack episodes on unseen bottle poses, the 8 grasps later lost were 1.3-3.4 cm off the cap's
+axis sideways, most of those kept under 1.2 cm). :func:`center_along_pads` moves the grasp along
+y_G to the middle of the observed points in the pads' reach, a geometric refinement any
+parallel-jaw planner can make from the scene cloud alone.
 """
 
 from __future__ import annotations

@@ -79,6 +79,7 @@ class Planner:
         self.limits = limits or iiwa14_limits()
         self.ik = IkSolver(model)
         self._corridors: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._pads: dict[float, PadRegion] = {}
 
     def corridor(self, width: float) -> tuple[np.ndarray, np.ndarray]:
         """The grasp corridor at finger separation ``width``: (``[4, 4]`` X_G-box, ``[3]`` half extents [m]).
@@ -102,11 +103,14 @@ class Planner:
     def pad_region(self, width: float) -> PadRegion:
         """Where, in G, the points the pads close on lie at finger separation ``width``: between the
         finger spheres along x_G, the last 4 cm of the fingers along z_G."""
-        c, r, names = self.model.gripper_spheres_G(width)
-        fingers = np.array([n != "body" for n in names])
-        z_tip = float(np.max(c[fingers, 2] + r[fingers]))
-        X_GC, half = self.corridor(width)
-        return PadRegion(half_x=float(half[0]), z_range=(z_tip - 0.04, z_tip))
+        key = round(float(width), 6)
+        if key not in self._pads:
+            c, r, names = self.model.gripper_spheres_G(width)
+            fingers = np.array([n != "body" for n in names])
+            z_tip = float(np.max(c[fingers, 2] + r[fingers]))
+            half_x = float(self.corridor(width)[1][0])
+            self._pads[key] = PadRegion(half_x=half_x, z_range=(z_tip - 0.04, z_tip))
+        return self._pads[key]
 
     def center_grasps(self, X_WG: np.ndarray, xyz_W: np.ndarray, width: float | None = None
                       ) -> tuple[np.ndarray, np.ndarray]:
