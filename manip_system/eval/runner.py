@@ -73,7 +73,16 @@ def summarize(episodes: list[dict]) -> dict[str, Any]:
                 if (k == "wall_seconds" and k in e) or k in e.get("timings", {})]
         if vals:
             timings[k] = {f"p{q}": float(np.percentile(vals, q)) for q in (50, 90, 100)}
-    return {"episodes": n, "success": table, "failure_reasons": dict(reasons.most_common()), "timings": timings}
+    place_error = {}
+    for name, want in (("placed", True), ("not_placed", False)):
+        errs = [e["place_error"] for e in episodes if e.get("place_error") and bool(e.get("place_success")) == want]
+        if errs:
+            place_error[name] = {"episodes": len(errs),
+                                 "position_m_p50": float(np.median([x["position_m"] for x in errs])),
+                                 "angle_deg_p50": float(np.median([x["angle_deg"] for x in errs])),
+                                 "within_tolerance": sum(bool(x["within_tolerance"]) for x in errs)}
+    return {"episodes": n, "success": table, "failure_reasons": dict(reasons.most_common()), "timings": timings,
+            "place_error": place_error}
 
 
 def markdown(task: str, split: str, policy: str, summary: dict, object_file: str | None = None) -> str:
@@ -97,6 +106,13 @@ def markdown(task: str, split: str, policy: str, summary: dict, object_file: str
         "",
     ]
     lines += [f"- {count} x {reason}" for reason, count in summary["failure_reasons"].items()] or ["- none"]
+    if summary.get("place_error"):
+        lines += ["", "## Executed release against the nearest valid one (ground truth)", "",
+                  "| episodes | released | median position error | median angle error | within 1 cm and 5 deg |",
+                  "|---|---|---|---|---|"]
+        for name, v in summary["place_error"].items():
+            lines.append(f"| {name.replace('_', ' ')} | {v['episodes']} | {100 * v['position_m_p50']:.1f} cm | "
+                         f"{v['angle_deg_p50']:.1f} deg | {v['within_tolerance']} |")
     lines += ["", "## Timings (wall seconds)", "", "| phase | p50 | p90 | max |", "|---|---|---|---|"]
     for k, v in summary["timings"].items():
         lines.append(f"| {k} | {v['p50']:.2f} | {v['p90']:.2f} | {v['p100']:.2f} |")

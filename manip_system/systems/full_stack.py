@@ -27,13 +27,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from manip_system.demos.scripted import task_planner_config
-from manip_system.eval import success
+from manip_system.eval import success, targets
 from manip_system.planning.collision import CollisionModel
 from manip_system.planning.config import PlannerConfig
 from manip_system.planning.executor import PlanExecutor
 from manip_system.planning.planner import Planner
 from manip_system.sim.conversions import to_matrix
 from manip_system.sim.gripper_cloud import gripper_cloud
+from manip_system.sim.objects import Bottle, Hanger, Mug, Tray
 from manip_system.sim.scenario import Scenario
 from manip_system.sim.station import Station, build_station
 from manip_system.sim.tasks import GRASP_OPENING, TASK_OBJECTS
@@ -211,7 +212,8 @@ def run_episode(
         A JSON-ready dict: ``success``, ``pick_success``, ``place_success``, ``outcome`` (an
         :class:`Outcome` value), ``reason``, ``timings`` (wall seconds: ``perception``, ``proposal``,
         ``planning``, ``execution``, ``judging``, ``total``), ``sim_seconds``, ``phases`` (simulated
-        time of every phase change), ``pick_check``/``place_check`` (measured values), ``info``.
+        time of every phase change), ``pick_check``/``place_check`` (measured values), ``place_error``
+        (ground truth: the executed release against the nearest valid one, :func:`_place_error`), ``info``.
     """
     if full_stack.extras.get("episode_run"):
         raise ValueError("this full stack already ran an episode; build a new one")
@@ -219,7 +221,7 @@ def run_episode(
     t_wall = time.perf_counter()
     sim, stack = full_stack.simulator, full_stack
     obj_name, target_name = TASK_OBJECTS[stack.task]
-    X_WO_start = X_GO_grasp = pick_check = None
+    X_WO_start = X_GO_grasp = pick_check = X_GO_place = None
     t_lifted = 0.0
     status = stack.status()
     while not status.done and sim.get_context().get_time() < timeout_s:
@@ -233,6 +235,10 @@ def run_episode(
         if pick_check is None and X_GO_grasp is not None and (
                 status.phase in (Phase.PROPOSE_PLACE, Phase.EXECUTE_PLACE, Phase.DONE)):
             pick_check = _pick_check(stack, obj_name, X_WO_start, X_GO_grasp, t - t_lifted)
+        if status.phase is Phase.EXECUTE_PLACE and not status.putting_back and X_GO_place is None:
+            X_GO_place = np.linalg.inv(stack.X_WG()) @ stack.X_WO(obj_name)  # held as it is placed
+        elif status.phase in (Phase.OBSERVE_PICK, Phase.PROPOSE_PICK):
+            X_GO_place = None  # put back: a new grasp
         if callback is not None:
             callback(stack, status)
     outcome, reason = status.outcome, status.reason
@@ -266,6 +272,7 @@ def run_episode(
         "phases": [list(p) for p in status.log],
         "pick_check": None if pick_check is None else {"reason": pick_check.reason, **pick_check.values},
         "place_check": None if place_check is None else {"reason": place_check.reason, **place_check.values},
+        "place_error": _place_error(stack, X_GO_place, status.info.get("place_X_WG")),
         "info": _jsonable({**status.info, "grasp_attempts": status.attempt,
                            "proposer_calls": stack.proposer.num_calls}),
     }
@@ -286,6 +293,26 @@ def _place_check(stack: FullStack, obj: str, target: str) -> success.Check:
     tray = station.object_models[target]
     return success.bottle_upright_on_tray(stack.X_WO(obj), stack.X_WO(target) @ tray.X_OS,
                                           tuple(tray.inner_half_extents))
+
+
+def _place_error(stack: FullStack, X_GO: np.ndarray | None, X_WG: Any) -> dict[str, float] | None:
+    """Ground truth: the executed release pose ``X_WG`` against the nearest valid release of the
+    object held as ``X_GO`` (:mod:`manip_system.eval.targets`); None without a release or for an
+    object from a model file (no semantic frames)."""
+    if X_GO is None or X_WG is None:
+        return None
+    obj_name, target_name = TASK_OBJECTS[stack.task]
+    models = stack.station.object_models
+    obj, target, X_WT = models[obj_name], models[target_name], stack.X_WO(target_name)
+    X_WG = np.asarray(X_WG, dtype=float)
+    if isinstance(obj, Mug) and isinstance(target, Hanger):
+        e = targets.mug_place_error(obj, target, X_WT, X_GO, X_WG)
+    elif isinstance(obj, Bottle) and isinstance(target, Tray):
+        e = targets.bottle_place_error(obj, target, X_WT, X_GO, X_WG)
+    else:
+        return None
+    return {"position_m": round(e.position, 4), "angle_deg": round(float(np.degrees(e.angle)), 2), "mode": e.mode,
+            "within_tolerance": bool(e.ok)}
 
 
 def _jsonable(x: Any) -> Any:

@@ -32,6 +32,23 @@ def test_summary_and_table() -> None:
     assert s["timings"]["total"]["p50"] == pytest.approx(15.0)
     md = runner.markdown("mug_on_hanger", "default", "scripted", s)
     assert "| mug_on_hanger | default | 1.00 [" in md and "(1/2)" in md
+    assert s["place_error"] == {} and "nearest valid" not in md  # no releases judged
+
+
+def test_summary_splits_place_errors_by_outcome() -> None:
+    def ep(placed: bool, pos: float, ang: float) -> dict:
+        return {"success": placed, "pick_success": True, "place_success": placed, "reason": "r", "timings": {},
+                "place_error": {"position_m": pos, "angle_deg": ang, "mode": 0,
+                                "within_tolerance": pos <= 0.01 and ang <= 5.0}}
+    eps = [ep(True, 0.004, 3.0), ep(True, 0.02, 9.0), ep(True, 0.012, 4.0), ep(False, 0.05, 20.0),
+           {"success": False, "pick_success": False, "place_success": False, "reason": "lost", "timings": {},
+            "place_error": None}]
+    s = runner.summarize(eps)["place_error"]
+    assert s["placed"] == {"episodes": 3, "position_m_p50": pytest.approx(0.012), "angle_deg_p50": pytest.approx(4.0),
+                           "within_tolerance": 1}
+    assert s["not_placed"]["episodes"] == 1 and s["not_placed"]["position_m_p50"] == pytest.approx(0.05)
+    md = runner.markdown("mug_on_hanger", "default", "learned", runner.summarize(eps))
+    assert "| placed | 3 | 1.2 cm | 4.0 deg | 1 |" in md and "| not placed | 1 | 5.0 cm | 20.0 deg | 0 |" in md
 
 
 def test_evaluate_resumes_without_rerunning(tmp_path: Path, monkeypatch) -> None:

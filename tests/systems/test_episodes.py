@@ -55,6 +55,9 @@ def test_ground_truth_proposals_complete_the_episode(task, seed, hint):
         assert "hanger" in out["place_check"]["touching"] and "world" not in out["place_check"]["touching"]
     else:
         assert out["place_check"]["tilt_deg"] < 15.0
+    # The stub released where the ground truth says (for the object as held when it moved there).
+    err = out["place_error"]
+    assert err["position_m"] < 0.005 and err["angle_deg"] < 2.0 and err["within_tolerance"], err
     # Measured grasp width: closed on the object, neither on nothing nor still open.
     (width,) = out["info"]["grasp_widths"]
     assert 0.003 < width < 0.06, width

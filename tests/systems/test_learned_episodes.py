@@ -27,6 +27,7 @@ FIELDS = {
     "timings",
     "pick_check",
     "place_check",
+    "place_error",
 }
 
 
@@ -45,5 +46,7 @@ def test_learned_episode_succeeds_with_the_shipped_checkpoints(task: str, seed: 
     else:
         assert "hanger" in out["place_check"]["touching"]
         assert "world" not in out["place_check"]["touching"]
+    # executed release against the nearest valid one (placed episodes here: up to 4.4 cm, 25 deg)
+    assert out["place_error"]["position_m"] < 0.05 and out["place_error"]["angle_deg"] < 30.0, out["place_error"]
     for key in TIMING_KEYS:
         assert out["timings"][key] > 0.0, key
