@@ -213,7 +213,8 @@ def run_episode(
         :class:`Outcome` value), ``reason``, ``timings`` (wall seconds: ``perception``, ``proposal``,
         ``planning``, ``execution``, ``judging``, ``total``), ``sim_seconds``, ``phases`` (simulated
         time of every phase change), ``pick_check``/``place_check`` (measured values), ``place_error``
-        (ground truth: the executed release against the nearest valid one, :func:`_place_error`), ``info``.
+        (ground truth: the released candidate, as proposed, against the nearest valid release,
+        :func:`_place_error`), ``info``.
     """
     if full_stack.extras.get("episode_run"):
         raise ValueError("this full stack already ran an episode; build a new one")
@@ -272,7 +273,7 @@ def run_episode(
         "phases": [list(p) for p in status.log],
         "pick_check": None if pick_check is None else {"reason": pick_check.reason, **pick_check.values},
         "place_check": None if place_check is None else {"reason": place_check.reason, **place_check.values},
-        "place_error": _place_error(stack, X_GO_place, status.info.get("place_X_WG")),
+        "place_error": _place_error(stack, X_GO_place, _released_candidate(status)),
         "info": _jsonable({**status.info, "grasp_attempts": status.attempt,
                            "proposer_calls": stack.proposer.num_calls}),
     }
@@ -295,8 +296,17 @@ def _place_check(stack: FullStack, obj: str, target: str) -> success.Check:
                                           tuple(tray.inner_half_extents))
 
 
-def _place_error(stack: FullStack, X_GO: np.ndarray | None, X_WG: Any) -> dict[str, float] | None:
-    """Ground truth: the executed release pose ``X_WG`` against the nearest valid release of the
+def _released_candidate(status: SupervisorState) -> np.ndarray | None:
+    """The place candidate released, as proposed (before a turn about the peg or the planner's
+    180-degree flip of G), or None when no place plan was executed."""
+    i = status.info.get("place_index")
+    if i is None or status.proposals is None or status.proposals.stage != "place":
+        return None
+    return np.asarray(status.proposals.X_WG[i])
+
+
+def _place_error(stack: FullStack, X_GO: np.ndarray | None, X_WG: np.ndarray | None) -> dict[str, float] | None:
+    """Ground truth: the released candidate ``X_WG`` against the nearest valid release of the
     object held as ``X_GO`` (:mod:`manip_system.eval.targets`); None without a release or for an
     object from a model file (no semantic frames)."""
     if X_GO is None or X_WG is None:

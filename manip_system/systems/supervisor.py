@@ -45,6 +45,7 @@ from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
+from manip_system.systems.release_turns import peg_axis, rotation_about, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
 TIMING_KEYS = ("perception", "proposal", "planning", "execution")
@@ -105,6 +106,8 @@ class SupervisorConfig:
         regrasp_distance, regrasp_angle: after a put-back, pick candidates within both this distance [m]
             and this angle [rad] of an earlier grasp are skipped.
         put_back_height: the put-back releases the object this much above where it was grasped [m].
+        place_turns_deg: turns [degrees] about the peg a release hangs on (:mod:`.release_turns`)
+            tried, in order, when a place candidate fails at the place pose itself; () disables.
         place_energy_ratio: place candidates whose template energy (``info["template_energy"]``, how
             unlike every demonstration the scene looks from them) exceeds this many times the lowest
             of the call are not tried; None tries every candidate.
@@ -130,6 +133,7 @@ class SupervisorConfig:
     regrasp_distance: float = 0.02
     regrasp_angle: float = 0.5
     put_back_height: float = 0.01
+    place_turns_deg: tuple[float, ...] = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)
     place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0
     timeout: float = 90.0
@@ -148,6 +152,11 @@ class SupervisorConfig:
         for name in ("num_candidates", "proposal_pool", "max_grasp_attempts", "num_approaches"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 1, got {getattr(self, name)}")
+        turns = tuple(float(a) for a in self.place_turns_deg)
+        if not all(np.isfinite(a) and 0 < abs(a) <= 180 for a in turns):
+            raise ValueError(f"SupervisorConfig.place_turns_deg must hold non-zero angles in [-180, 180] degrees, "
+                             f"got {self.place_turns_deg!r}")
+        object.__setattr__(self, "place_turns_deg", turns)
 
 
 @dataclass(frozen=True)
@@ -479,7 +488,7 @@ class Supervisor(LeafSystem):
                                     "held object below the floor")
             self._draw_poses("place_candidates", proposals.X_WG)
             t0 = time.perf_counter()
-            plan, index, approach, rejections = self._plan_place(context, s, proposals)
+            plan, index, approach, rejections, turn = self._plan_place(context, s, proposals)
             s = self._add_time(s, "planning", time.perf_counter() - t0)
             s = self._info(s, place_rejections=[r.describe() for r in rejections],
                            place_template_energy=proposals.info.get("template_energy"))
@@ -498,7 +507,7 @@ class Supervisor(LeafSystem):
                                   grasps_tried=s.grasps_tried + (s.pick_plan.key_pose("grasp").X_WG,))
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
-                           place_X_WG=plan.key_pose("place").X_WG.tolist())
+                           place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn)
             return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
 
@@ -544,7 +553,9 @@ class Supervisor(LeafSystem):
                     (hold,), path.duration)
 
     def _plan_place(self, context: Context, s: SupervisorState, proposals: PoseProposals):
-        """First (candidate, approach) with a place plan: (plan, index, approach_W, rejections)."""
+        """First (candidate, approach) with a place plan: (plan, index, approach_W, rejections, turn):
+        each candidate as proposed, then, when it fails at the place pose itself, turned about the
+        peg it would hang on (``place_turns_deg``; ``turn`` is the one planned [degrees], 0 if none)."""
         planner = self.planner
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
@@ -573,18 +584,35 @@ class Supervisor(LeafSystem):
                                   for j in range(i, len(proposals)))
                 break
             tried = True
-            if exact is not None:
-                approaches = [hint[i]]
-            else:
-                approaches = self._approaches(X, s, None if hint is None else hint[i])
-            for u in approaches:
-                out = planner.plan_place(X, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
-                if isinstance(out, Plan):
-                    return out, i, np.asarray(u), rejections
-                rejections.append(dataclasses.replace(out, index=i))
-                if place_pose_rejection(out):  # no other direction can help this candidate
-                    break
-        return None, -1, np.zeros(3), rejections
+            at_pose = False  # the candidate as proposed failed at the place pose itself
+            for turn, X_t, h in self._release_turns(X, None if hint is None else hint[i], held, s, exact is None):
+                if turn and not at_pose:
+                    break  # it failed on the way there, which turning the release does not change
+                approaches = [h] if exact is not None else self._approaches(X_t, s, h)
+                for u in approaches:
+                    out = planner.plan_place(X_t, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
+                    if isinstance(out, Plan):
+                        return out, i, np.asarray(u), rejections, turn
+                    if not turn:  # the turns' own failures are not reported one by one
+                        rejections.append(dataclasses.replace(out, index=i))
+                    if place_pose_rejection(out):  # no other direction can help this pose
+                        at_pose = at_pose or not turn
+                        break
+        return None, -1, np.zeros(3), rejections, 0.0
+
+    def _release_turns(self, X_WG: np.ndarray, hint: np.ndarray | None, held: np.ndarray, s: SupervisorState,
+                       allowed: bool):
+        """``(turn [degrees], pose, approach hint)``: the candidate itself, then (lazily, when
+        ``allowed`` and the held object meets a peg there) its turns about the peg."""
+        yield 0.0, X_WG, hint
+        turns = self.config.place_turns_deg
+        if not allowed or not turns or len(held) == 0:
+            return
+        axis = peg_axis(X_WG, held, s.scene.xyz)
+        if axis is None:
+            return
+        for a, X_t in zip(turns, turned(X_WG, axis, turns)):
+            yield float(a), X_t, None if hint is None else rotation_about(axis.direction, np.radians(a)) @ hint
 
     def _unlike_demos(self, proposals: PoseProposals) -> dict[int, Rejection]:
         """Rejections of the candidates whose template energy exceeds ``place_energy_ratio`` times

@@ -1,0 +1,89 @@
+"""Turning a release about the peg the held object hangs on, from the clouds alone (no ground truth).
+
+A mug threaded on a peg by its handle may be let go at any turn about the peg's axis: it swings down
+and hangs all the same. The place model proposes the turn its demonstrations showed, and the grasp
+the pick took can leave that release out of the arm's reach: in 50 learned mug episodes (default
+split) the first place candidate was rejected at the place pose itself in 17, 15 of them as
+unreachable, and 7 of those 17 ended unplaced. Turned about the true peg axis by 15-45 degrees,
+the first candidate became reachable (IK alone) in 5 of the 6 of those 7 that were tried.
+
+The peg is found where the held object meets the scene at the release: the scene points within
+``radius`` of the held object's points. When they lie along a line (their spread's largest
+variance at least ``min_elongation`` times the next; 4.4 to 37 at those mug releases) their
+centroid and principal direction give the axis. At the top three releases of 8 learned mug episodes, with 20 or more such points, the
+centroid lay 2-5 mm from the true peg axis and the direction within 18 degrees of it (within 11
+in all but one). Where the
+object meets a flat support (a bottle on a tray floor) the points do not form a line: no axis, no
+turns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class Axis:
+    """A line in W: ``point`` [3] on it [m], unit ``direction`` [3], from ``num_points`` scene points."""
+
+    point: np.ndarray
+    direction: np.ndarray
+    num_points: int
+
+
+def peg_axis(
+    X_WG: np.ndarray,
+    held_xyz_G: np.ndarray,
+    scene_xyz_W: np.ndarray,
+    *,
+    radius: float = 0.012,
+    min_points: int = 15,
+    min_elongation: float = 4.0,
+) -> Axis | None:
+    """The axis of the thin support the held object touches when G is at ``X_WG``, or None.
+
+    Args:
+        X_WG: ``[4, 4]`` release pose of G.
+        held_xyz_G: ``[M, 3]`` points of the held object in G [m] (not the gripper's).
+        scene_xyz_W: ``[N, 3]`` scene points in W [m] (without the held object).
+        radius: scene points within this of a held point are the support's [m].
+        min_points: fewer support points than this give no axis.
+        min_elongation: the support points' largest variance must be at least this many times the
+            second largest (a line, not a patch).
+    """
+    held = np.asarray(held_xyz_G, dtype=np.float64).reshape(-1, 3)
+    scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
+    if len(held) == 0 or len(scene) < min_points:
+        return None
+    X_WG = np.asarray(X_WG, dtype=np.float64)
+    held_W = held @ X_WG[:3, :3].T + X_WG[:3, 3]
+    dist, _ = cKDTree(held_W).query(scene, distance_upper_bound=radius)
+    pts = scene[np.isfinite(dist)]
+    if len(pts) < min_points:
+        return None
+    centre = pts.mean(axis=0)
+    var, vec = np.linalg.eigh(np.cov((pts - centre).T))
+    if var[-1] < min_elongation * max(var[-2], 1e-12):
+        return None
+    return Axis(centre, vec[:, -1] / np.linalg.norm(vec[:, -1]), len(pts))
+
+
+def rotation_about(direction: np.ndarray, angle: float) -> np.ndarray:
+    """``[3, 3]`` rotation by ``angle`` [rad] about the unit ``direction`` (Rodrigues)."""
+    u = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+    K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+
+
+def turned(X_WG: np.ndarray, axis: Axis, angles_deg: tuple[float, ...]) -> np.ndarray:
+    """``[len(angles_deg), 4, 4]``: ``X_WG`` turned about ``axis`` by each angle [degrees]."""
+    X_WG = np.asarray(X_WG, dtype=np.float64)
+    out = np.repeat(X_WG[None], len(angles_deg), axis=0)
+    for k, a in enumerate(angles_deg):
+        R = rotation_about(axis.direction, np.radians(a))
+        out[k, :3, :3] = R @ X_WG[:3, :3]
+        out[k, :3, 3] = R @ (X_WG[:3, 3] - axis.point) + axis.point
+    return out

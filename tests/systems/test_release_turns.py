@@ -1,0 +1,171 @@
+"""Turning a release about the peg it hangs on: the axis from the clouds, the turned poses, and the
+supervisor trying the turns of a candidate that failed at the place pose (a stub planner)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _stubs import FixedProposer
+
+from manip_system.core.types import PointCloud, PoseProposals
+from manip_system.planning.ik import RejectReason
+from manip_system.planning.plans import Plan, Rejection
+from manip_system.sim.tasks import sample_task_scenario
+from manip_system.systems import SupervisorConfig, build_full_stack
+from manip_system.systems.release_turns import peg_axis, rotation_about, turned
+from manip_system.systems.supervisor import SupervisorState
+
+RNG = np.random.default_rng(0)
+#: A peg 12 cm long, radius 6 mm, rising at 20 degrees towards +x from (0.6, 0.1, 0.3).
+PEG_ROOT = np.array([0.6, 0.1, 0.3])
+PEG_DIR = np.array([np.cos(0.35), 0.0, np.sin(0.35)])
+
+
+def _peg_points(n: int = 400) -> np.ndarray:
+    """Points on the upper half of the peg's surface (what cameras above it see)."""
+    t = RNG.uniform(0.0, 0.12, n)
+    phi = RNG.uniform(0.0, np.pi, n)
+    a = np.cross(PEG_DIR, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(PEG_DIR, a)
+    return PEG_ROOT + t[:, None] * PEG_DIR + 0.006 * (np.cos(phi)[:, None] * b + np.sin(phi)[:, None] * a)
+
+
+def _ring_around_peg(X_WG: np.ndarray, at: float = 0.09, n: int = 300) -> np.ndarray:
+    """A handle-like band, radius 1.3 cm and 3 cm wide, around the peg at ``at`` along it, in G."""
+    a = np.cross(PEG_DIR, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(PEG_DIR, a)
+    phi = RNG.uniform(0.0, 2 * np.pi, n)
+    t = RNG.uniform(at - 0.015, at + 0.015, n)
+    p_W = PEG_ROOT + t[:, None] * PEG_DIR + 0.013 * (np.cos(phi)[:, None] * a + np.sin(phi)[:, None] * b)
+    X_GW = np.linalg.inv(X_WG)
+    return p_W @ X_GW[:3, :3].T + X_GW[:3, 3]
+
+
+def _release() -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3] = rotation_about(np.array([1.0, 0.0, 0.0]), np.pi)  # z_G down
+    X[:3, 3] = PEG_ROOT + 0.09 * PEG_DIR + np.array([0.0, 0.0, 0.06])
+    return X
+
+
+def _line_distance(p: np.ndarray) -> float:
+    d = p - PEG_ROOT
+    return float(np.linalg.norm(d - (d @ PEG_DIR) * PEG_DIR))
+
+
+def test_peg_axis_is_found_where_the_held_ring_meets_the_peg() -> None:
+    X = _release()
+    axis = peg_axis(X, _ring_around_peg(X), _peg_points())
+    assert axis is not None and axis.num_points >= 15
+    assert _line_distance(axis.point) < 0.008  # the visible half of the surface: centroid above the axis
+    assert np.degrees(np.arccos(abs(axis.direction @ PEG_DIR))) < 5.0
+
+
+def test_no_axis_on_a_flat_support_or_without_contact() -> None:
+    X = _release()
+    floor = np.column_stack([RNG.uniform(0.4, 0.8, 2000), RNG.uniform(-0.1, 0.3, 2000), np.full(2000, 0.2)])
+    bottle_G = np.column_stack([RNG.uniform(-0.03, 0.03, 300), RNG.uniform(-0.03, 0.03, 300),
+                                RNG.uniform(0.0, 0.2, 300)])
+    X_low = X.copy()
+    X_low[:3, 3] = (0.6, 0.1, 0.405)  # the held points reach down to the floor
+    assert peg_axis(X_low, bottle_G, floor) is None  # a patch, not a line
+    far = X.copy()
+    far[:3, 3] += (0.0, 0.5, 0.0)
+    assert peg_axis(far, _ring_around_peg(X), _peg_points()) is None  # touches nothing
+    assert peg_axis(X, np.zeros((0, 3)), _peg_points()) is None
+
+
+def test_turned_poses_rotate_about_the_axis() -> None:
+    X = _release()
+    axis = peg_axis(X, _ring_around_peg(X), _peg_points())
+    out = turned(X, axis, (30.0, -45.0))
+    assert out.shape == (2, 4, 4)
+    for Y, a in zip(out, (30.0, -45.0)):
+        R = Y[:3, :3] @ X[:3, :3].T
+        assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) == pytest.approx(abs(a), abs=1e-6)
+        np.testing.assert_allclose(R @ axis.direction, axis.direction, atol=1e-9)  # turned about it
+        # the axis point keeps its place relative to the turned gripper
+        np.testing.assert_allclose(Y[:3, :3].T @ (axis.point - Y[:3, 3]), X[:3, :3].T @ (axis.point - X[:3, 3]),
+                                   atol=1e-9)
+        np.testing.assert_allclose(Y[:3, :3] @ Y[:3, :3].T, np.eye(3), atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def stack():
+    far = np.tile(np.diag([1.0, -1.0, -1.0, 1.0]), (2, 1, 1))
+    far[:, :3, 3] = (2.5, 0.0, 0.1)
+    return build_full_stack(sample_task_scenario("mug_on_hanger", 0), pick_proposer=FixedProposer(far),
+                            place_proposer=FixedProposer(far, "place"), num_candidates=2)
+
+
+def _sup_context(stack):
+    return stack.supervisor.GetMyContextFromRoot(stack.context)
+
+
+def _state(X_WG: np.ndarray) -> SupervisorState:
+    held = _ring_around_peg(X_WG)
+    pick = Plan("pick", (), (), (), 0.0, held_object_xyz_G=held)
+    peg = _peg_points()
+    return SupervisorState(pick_plan=pick, scene=PointCloud(peg, np.full_like(peg, 0.5), frame="W"),
+                           grasp=PointCloud(held, np.full_like(held, 0.5), frame="G"))
+
+
+def _fake_planner(monkeypatch, stack, accept_turn: float | None, first_where: str = "place"):
+    """plan_place that rejects every pose but the first candidate turned by ``accept_turn``."""
+    X0 = _release()
+    calls = []
+
+    def plan_place(X_WG, q_current, **kw):
+        R = X_WG[:3, :3] @ X0[:3, :3].T
+        angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+        signed = angle * np.sign(rotation_axis(R) @ PEG_DIR) if angle > 1e-6 else 0.0
+        calls.append(round(signed, 1))
+        # the axis found has either sign: a turn is matched by its size
+        if accept_turn is not None and abs(abs(signed) - accept_turn) < 3.0:
+            return Plan("place", (), (), (), 1.0)
+        where = first_where if angle < 1e-6 else "place"
+        return Rejection(RejectReason.UNREACHABLE, where, "no IK solution for the gripper pose")
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    return calls
+
+
+def rotation_axis(R: np.ndarray) -> np.ndarray:
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return w / max(np.linalg.norm(w), 1e-12)
+
+
+def test_supervisor_turns_a_release_that_fails_at_the_place_pose(stack, monkeypatch) -> None:
+    X0 = _release()
+    other = X0.copy()
+    other[:3, 3] += (0.0, 0.3, 0.0)
+    proposals = PoseProposals(np.stack([X0, other]), np.array([1.0, 0.5]), "place", {})
+    calls = _fake_planner(monkeypatch, stack, accept_turn=30.0)
+    plan, index, _, rejections, turn = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert isinstance(plan, Plan) and index == 0 and turn == 30.0
+    # as proposed (the first approach fails at the pose: no second), then the turns in order: +15
+    # and -15 about the axis found (either sign of the peg's), then the first of 30
+    assert calls[0] == 0.0 and np.abs(calls[1:]) == pytest.approx([15.0, 15.0, 30.0], abs=3.0)
+    assert calls[1] == pytest.approx(-calls[2], abs=0.5)
+    assert [r.index for r in rejections] == [0]  # the turns' failures are not listed
+
+
+def test_supervisor_turns_nothing_when_the_failure_is_on_the_way(stack, monkeypatch) -> None:
+    X0 = _release()
+    proposals = PoseProposals(X0[None], np.array([1.0]), "place", {})
+    calls = _fake_planner(monkeypatch, stack, accept_turn=15.0, first_where="preplace")
+    plan, index, _, rejections, turn = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert plan is None and index == -1 and turn == 0.0
+    assert set(calls) == {0.0}  # only the candidate itself, once per approach direction
+    assert all(r.where == "preplace" for r in rejections)
+
+
+def test_turns_can_be_switched_off_and_are_checked() -> None:
+    assert SupervisorConfig(place_turns_deg=()).place_turns_deg == ()
+    assert SupervisorConfig(place_turns_deg=[10, -10]).place_turns_deg == (10.0, -10.0)
+    with pytest.raises(ValueError, match="place_turns_deg"):
+        SupervisorConfig(place_turns_deg=(0.0,))
+    with pytest.raises(ValueError, match="place_turns_deg"):
+        SupervisorConfig(place_turns_deg=(200.0,))
