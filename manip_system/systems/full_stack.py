@@ -259,7 +259,7 @@ def run_episode(
     timings["total"] = round(time.perf_counter() - t_wall, 4)
     if outcome is Outcome.SUCCESS and not place_ok:
         reason = f"executed, but {'pick' if not pick_ok else 'place'} failed: " + (
-            (pick_check.reason if pick_check else "no pick check") if not pick_ok else place_check.reason)
+            (pick_check.reason if pick_check is not None else "no pick check") if not pick_ok else place_check.reason)
     return {
         "task": stack.task,
         "scenario": stack.station.scenario.name,
