@@ -10,11 +10,12 @@ the first candidate became reachable (IK alone) in 5 of the 6 of those 7 that we
 The peg is found where the held object meets the scene at the release: the scene points within
 ``radius`` of the held object's points. When they lie along a line (their spread's largest
 variance at least ``min_elongation`` times the next; 4.4 to 37 at those mug releases) their
-centroid and principal direction give the axis. At the top three releases of 8 learned mug episodes, with 20 or more such points, the
+centroid and principal direction give the axis, provided the held object's points surround it
+(0.67 to 1 of the sectors around it at the top ten releases of four learned mug episodes). At the top three releases of 8 learned mug episodes, with 20 or more such points, the
 centroid lay 2-5 mm from the true peg axis and the direction within 18 degrees of it (within 11
 in all but one). Where the
 object meets a flat support (a bottle on a tray floor) the points do not form a line: no axis, no
-turns.
+turns (none at the top ten releases of five learned all-combined bottle episodes).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ def peg_axis(
     radius: float = 0.012,
     min_points: int = 15,
     min_elongation: float = 4.0,
+    min_surround: float = 0.5,
 ) -> Axis | None:
     """The axis of the thin support the held object touches when G is at ``X_WG``, or None.
 
@@ -53,6 +55,10 @@ def peg_axis(
         min_points: fewer support points than this give no axis.
         min_elongation: the support points' largest variance must be at least this many times the
             second largest (a line, not a patch).
+        min_surround: the held points beside the line (within 3 cm along it of the support's
+            centroid and 4 cm from it) must fill at least this fraction of 12 sectors around it:
+            the line runs through the held object (a handle on a peg), not along its side (a rim
+            or an edge it leans on).
     """
     held = np.asarray(held_xyz_G, dtype=np.float64).reshape(-1, 3)
     scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
@@ -68,7 +74,17 @@ def peg_axis(
     var, vec = np.linalg.eigh(np.cov((pts - centre).T))
     if var[-1] < min_elongation * max(var[-2], 1e-12):
         return None
-    return Axis(centre, vec[:, -1] / np.linalg.norm(vec[:, -1]), len(pts))
+    u = vec[:, -1] / np.linalg.norm(vec[:, -1])
+    d = held_W - centre
+    along = d @ u
+    radial = d - along[:, None] * u
+    beside = (np.abs(along) < 0.03) & (np.linalg.norm(radial, axis=1) < 0.04)
+    a = vec[:, 0]  # perpendicular to u, as is vec[:, 1]
+    phi = np.arctan2(radial[beside] @ vec[:, 1], radial[beside] @ a)
+    sectors = np.unique(np.floor((phi + np.pi) / (np.pi / 6)).astype(int) % 12)
+    if len(sectors) < min_surround * 12:
+        return None
+    return Axis(centre, u, len(pts))
 
 
 def rotation_about(direction: np.ndarray, angle: float) -> np.ndarray:

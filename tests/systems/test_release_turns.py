@@ -75,6 +75,14 @@ def test_no_axis_on_a_flat_support_or_without_contact() -> None:
     far[:3, 3] += (0.0, 0.5, 0.0)
     assert peg_axis(far, _ring_around_peg(X), _peg_points()) is None  # touches nothing
     assert peg_axis(X, np.zeros((0, 3)), _peg_points()) is None
+    # the same peg along the side of a held block (an edge it leans on), not through it
+    side = _ring_around_peg(X)
+    X_GW = np.linalg.inv(X)
+    off = (PEG_ROOT + 0.09 * PEG_DIR + np.array([0.0, 0.03, 0.0])) @ X_GW[:3, :3].T + X_GW[:3, 3]
+    block_G = off + RNG.uniform(-0.015, 0.015, (300, 3))
+    assert len(block_G) and peg_axis(X, block_G, _peg_points(), min_surround=0.0) is not None
+    assert peg_axis(X, block_G, _peg_points()) is None
+    assert peg_axis(X, side, _peg_points()) is not None
 
 
 def test_turned_poses_rotate_about_the_axis() -> None:
