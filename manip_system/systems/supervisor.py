@@ -45,7 +45,7 @@ from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
-from manip_system.systems.release_turns import peg_axis, rotation_about, turned
+from manip_system.systems.release_turns import peg_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
 TIMING_KEYS = ("perception", "proposal", "planning", "execution")
@@ -108,6 +108,8 @@ class SupervisorConfig:
         put_back_height: the put-back releases the object this much above where it was grasped [m].
         place_turns_deg: turns [degrees] about the peg a release hangs on (:mod:`.release_turns`)
             tried, in order, when a place candidate fails at the place pose itself; () disables.
+        place_turn_candidates: only the first this many place candidates are turned (a low-ranked
+            release, turned, spent a minute planning and still missed the peg).
         place_energy_ratio: place candidates whose template energy (``info["template_energy"]``, how
             unlike every demonstration the scene looks from them) exceeds this many times the lowest
             of the call are not tried; None tries every candidate.
@@ -134,6 +136,7 @@ class SupervisorConfig:
     regrasp_angle: float = 0.5
     put_back_height: float = 0.01
     place_turns_deg: tuple[float, ...] = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)
+    place_turn_candidates: int = 3
     place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0
     timeout: float = 90.0
@@ -144,7 +147,8 @@ class SupervisorConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"SupervisorConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("settle_time", "inspect_settle", "min_scene_points", "min_grasp_points", "seed",
-                     "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height", "floor_margin"):
+                     "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height", "floor_margin",
+                     "place_turn_candidates"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.place_energy_ratio is not None and not self.place_energy_ratio >= 1:
@@ -556,7 +560,7 @@ class Supervisor(LeafSystem):
         """First (candidate, approach) with a place plan: (plan, index, approach_W, rejections, turn):
         each candidate as proposed, then, when it fails at the place pose itself, turned about the
         peg it would hang on (``place_turns_deg``; ``turn`` is the one planned [degrees], 0 if none)."""
-        planner = self.planner
+        planner, cfg = self.planner, self.config
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
         held = s.pick_plan.held_object_xyz_G if s.pick_plan is not None else np.zeros((0, 3))
@@ -585,10 +589,17 @@ class Supervisor(LeafSystem):
                 break
             tried = True
             at_pose = False  # the candidate as proposed failed at the place pose itself
-            for turn, X_t, h in self._release_turns(X, None if hint is None else hint[i], held, s, exact is None):
+            turnable = exact is None and i < cfg.place_turn_candidates
+            for turn, X_t, h in self._release_turns(X, None if hint is None else hint[i], held, s, turnable):
                 if turn and not at_pose:
                     break  # it failed on the way there, which turning the release does not change
-                approaches = [h] if exact is not None else self._approaches(X_t, s, h)
+                if exact is not None:
+                    approaches = [h]
+                elif turn:  # along the peg first: the demonstration's direction turns with the release
+                    approaches = [h] + [d for d in self._approaches(X_t, s, h) if float(d @ h) < np.cos(np.radians(10.0))]
+                    approaches = approaches[: max(self.config.num_approaches, 1)]
+                else:
+                    approaches = self._approaches(X_t, s, h)
                 for u in approaches:
                     out = planner.plan_place(X_t, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
                     if isinstance(out, Plan):
@@ -602,8 +613,12 @@ class Supervisor(LeafSystem):
 
     def _release_turns(self, X_WG: np.ndarray, hint: np.ndarray | None, held: np.ndarray, s: SupervisorState,
                        allowed: bool):
-        """``(turn [degrees], pose, approach hint)``: the candidate itself, then (lazily, when
-        ``allowed`` and the held object meets a peg there) its turns about the peg."""
+        """``(turn [degrees], pose, approach hint)``: the candidate itself with ``hint``, then (lazily,
+        when ``allowed`` and the held object meets a peg there) its turns about the peg, each with the
+        peg's own direction towards its root (downwards: pegs rise towards the tip) as the hint.
+        At a turned release the demonstration's direction, turned with it, no longer lies along the
+        peg (87 degrees off it at the first release of mug default seed 535, where the peg's axis
+        from the clouds was 5 degrees off)."""
         yield 0.0, X_WG, hint
         turns = self.config.place_turns_deg
         if not allowed or not turns or len(held) == 0:
@@ -611,8 +626,9 @@ class Supervisor(LeafSystem):
         axis = peg_axis(X_WG, held, s.scene.xyz)
         if axis is None:
             return
+        along = axis.direction if axis.direction[2] <= 0 else -axis.direction
         for a, X_t in zip(turns, turned(X_WG, axis, turns)):
-            yield float(a), X_t, None if hint is None else rotation_about(axis.direction, np.radians(a)) @ hint
+            yield float(a), X_t, along
 
     def _unlike_demos(self, proposals: PoseProposals) -> dict[int, Rejection]:
         """Rejections of the candidates whose template energy exceeds ``place_energy_ratio`` times

@@ -3,6 +3,8 @@ supervisor trying the turns of a candidate that failed at the place pose (a stub
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from _stubs import FixedProposer
@@ -151,8 +153,10 @@ def test_supervisor_turns_a_release_that_fails_at_the_place_pose(stack, monkeypa
     other[:3, 3] += (0.0, 0.3, 0.0)
     proposals = PoseProposals(np.stack([X0, other]), np.array([1.0, 0.5]), "place", {})
     calls = _fake_planner(monkeypatch, stack, accept_turn=30.0)
-    plan, index, _, rejections, turn = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    plan, index, approach, rejections, turn = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
     assert isinstance(plan, Plan) and index == 0 and turn == 30.0
+    # a turned release is approached along the peg, towards its root (downwards)
+    assert abs(approach @ PEG_DIR) > 0.98 and approach[2] < 0, approach
     # as proposed (the first approach fails at the pose: no second), then the turns in order: +15
     # and -15 about the axis found (either sign of the peg's), then the first of 30
     assert calls[0] == 0.0 and np.abs(calls[1:]) == pytest.approx([15.0, 15.0, 30.0], abs=3.0)
@@ -168,6 +172,16 @@ def test_supervisor_turns_nothing_when_the_failure_is_on_the_way(stack, monkeypa
     assert plan is None and index == -1 and turn == 0.0
     assert set(calls) == {0.0}  # only the candidate itself, once per approach direction
     assert all(r.where == "preplace" for r in rejections)
+
+
+def test_only_the_first_candidates_are_turned(stack, monkeypatch) -> None:
+    X0 = _release()
+    proposals = PoseProposals(X0[None], np.array([1.0]), "place", {})
+    calls = _fake_planner(monkeypatch, stack, accept_turn=15.0)
+    monkeypatch.setattr(stack.supervisor, "config",
+                        dataclasses.replace(stack.supervisor.config, place_turn_candidates=0))
+    plan, index, _, rejections, turn = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert plan is None and calls == [0.0] and [r.index for r in rejections] == [0]
 
 
 def test_turns_can_be_switched_off_and_are_checked() -> None:
