@@ -107,7 +107,7 @@ def markdown(task: str, split: str, policy: str, summary: dict, object_file: str
     ]
     lines += [f"- {count} x {reason}" for reason, count in summary["failure_reasons"].items()] or ["- none"]
     if summary.get("place_error"):
-        lines += ["", "## Executed release against the nearest valid one (ground truth)", "",
+        lines += ["", "## Released candidate, as proposed, against the nearest valid release (ground truth)", "",
                   "| episodes | released | median position error | median angle error | within 1 cm and 5 deg |",
                   "|---|---|---|---|---|"]
         for name, v in summary["place_error"].items():
