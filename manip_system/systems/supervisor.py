@@ -15,7 +15,9 @@ the object is put back where it was picked and picked again, away from that gras
 EXECUTE_PLACE then returns to OBSERVE_PICK instead of DONE.
 Before planning, candidates whose grasp cloud would reach below the table (``floor_z``) are
 skipped, from a pool larger than the K planned, and pick candidates are centered along the finger
-pads on the observed points between them (``Planner.center_grasps``).
+pads on the observed points between them (``Planner.center_grasps``). A place candidate that fails
+at the place pose itself is tried turned about the peg its held object would hang on
+(:mod:`.release_turns`, ``place_turns_deg``), approached along the peg.
 Grasps are judged from the measured WSG finger separation only. Proposals, planning and observations
 run inside the periodic unrestricted update (``period``, default 20 Hz); the requests go out on the
 ``observation_request`` / ``proposal_request`` outputs and the answers are read one period later.
