@@ -599,7 +599,7 @@ class Supervisor(LeafSystem):
                     approaches = [h]
                 elif turn:  # along the peg first: the demonstration's direction turns with the release
                     approaches = [h] + [d for d in self._approaches(X_t, s, h) if float(d @ h) < np.cos(np.radians(10.0))]
-                    approaches = approaches[: max(self.config.num_approaches, 1)]
+                    approaches = approaches[: cfg.num_approaches]
                 else:
                     approaches = self._approaches(X_t, s, h)
                 for u in approaches:
@@ -609,7 +609,7 @@ class Supervisor(LeafSystem):
                     if not turn:  # the turns' own failures are not reported one by one
                         rejections.append(dataclasses.replace(out, index=i))
                     if place_pose_rejection(out):  # no other direction can help this pose
-                        at_pose = at_pose or not turn
+                        at_pose = True  # read only before the first turn, i.e. for the candidate itself
                         break
         return None, -1, np.zeros(3), rejections, 0.0
 
