@@ -474,6 +474,32 @@ class Planner:
         info = {"planning_seconds": time.perf_counter() - t0, "num_transit_legs": len(transport)}
         return self._assemble("place", keys, legs, actions, np.zeros((0, 3)), info)
 
+    def held_inside_fixtures(self, X_WG: np.ndarray, approach_W: np.ndarray, held_xyz_G: np.ndarray,
+                             step: float = 0.005) -> int:
+        """The most points of a held object's cloud inside a fixture at any pose of the final
+        placing motion to ``X_WG``: the gripper translated from ``config.preplace_offset`` back
+        along ``approach_W`` to ``X_WG``, every ``step`` metres.
+
+        Unlike the planner's own held-object check (spheres of ``held_object_radius``, off within
+        ``place_contact_zone`` of the place pose), this one tests the points themselves against
+        the fixtures' exact shapes, so a handle threaded on a peg with a centimetre to spare passes
+        while one whose bar runs into the peg does not.
+
+        Args:
+            X_WG: ``[4, 4]`` release pose; approach_W: ``[3]`` direction of the placing motion.
+            held_xyz_G: ``[N, 3]`` points of the held object in G (e.g. the inspected grasp cloud).
+        """
+        X_WG = validate_pose(X_WG)
+        held = np.asarray(held_xyz_G, dtype=np.float64).reshape(-1, 3)
+        u = np.asarray(approach_W, dtype=np.float64).reshape(3)
+        if len(held) == 0 or not len(self.model.fixture_distance) or np.linalg.norm(u) < 1e-9:
+            return 0
+        u = u / np.linalg.norm(u)
+        p_W = held @ X_WG[:3, :3].T + X_WG[:3, 3]
+        n = int(np.ceil(self.config.preplace_offset / step)) + 1
+        return max(int(np.sum(self.model.fixture_distance(p_W - s * u) < 0.0))
+                   for s in np.linspace(0.0, self.config.preplace_offset, n))
+
     # -- candidates ------------------------------------------------------------------------
     def filter_candidates(
         self,

@@ -110,6 +110,21 @@ def default_planner_config(task: str) -> PlannerConfig:
     return task_planner_config(task)
 
 
+#: Most points of the inspected mug cloud allowed inside a fixture on the way into a release
+#: (``SupervisorConfig.place_max_inside``). At the executed releases of 69 learned mug episodes
+#: (default and unseen instances, seeds 500-549 and 700-749), 6 of the 47 placed had 10 or more
+#: inside, and 17 of the 22 not placed.
+MUG_PLACE_MAX_INSIDE = 9
+
+
+def default_supervisor_config(task: str) -> SupervisorConfig:
+    """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
+    for the mug the threading test on the way into a release (``place_max_inside``)."""
+    if task == "mug_on_hanger":
+        return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE)
+    return SupervisorConfig()
+
+
 def build_full_stack(
     scenario: Scenario,
     *,
@@ -128,7 +143,7 @@ def build_full_stack(
         pick_proposer, place_proposer: objects with ``propose(scene, grasp, num_samples, seed)``
             (``PoseModel``), returning ``PoseProposals``.
         planner_config: planner settings (default :func:`default_planner_config`).
-        supervisor_config: supervisor settings (default ``SupervisorConfig``; ``num_candidates`` and
+        supervisor_config: supervisor settings (default :func:`default_supervisor_config`; ``num_candidates`` and
             ``seed`` below override its fields).
         meshcat: a Meshcat instance to draw the scene, clouds, candidates and plans in.
         num_candidates: K candidates per proposal.
@@ -143,7 +158,7 @@ def build_full_stack(
     if not scenario.cameras:
         raise ValueError(f"scenario {scenario.name!r} has no cameras; the full stack needs them")
     planner_config = planner_config or default_planner_config(task)
-    sup_cfg = supervisor_config or SupervisorConfig()
+    sup_cfg = supervisor_config or default_supervisor_config(task)
     sup_cfg = dataclasses.replace(sup_cfg, num_candidates=num_candidates, seed=seed)
 
     station = build_station(scenario, meshcat=meshcat)

@@ -112,6 +112,12 @@ class SupervisorConfig:
             tried, in order, when a place candidate fails at the place pose itself; () disables.
         place_turn_candidates: only the first this many place candidates are turned (a low-ranked
             release, turned, spent a minute planning and still missed the peg).
+        place_max_inside: a place candidate (with the approach chosen for it) is set aside when more
+            than this many points of the inspected grasp cloud lie inside a fixture at some pose of
+            the final placing motion (:meth:`Planner.held_inside_fixtures`); the candidates set
+            aside are planned, in order, only when no other has a plan. None (the default) skips the
+            test: a bottle's release rests on the tray floor, while a mug threaded on its peg
+            touches nothing (``default_supervisor_config`` sets it for the mug).
         place_energy_ratio: place candidates whose template energy (``info["template_energy"]``, how
             unlike every demonstration the scene looks from them) exceeds this many times the lowest
             of the call are not tried; None tries every candidate.
@@ -139,6 +145,7 @@ class SupervisorConfig:
     put_back_height: float = 0.01
     place_turns_deg: tuple[float, ...] = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)
     place_turn_candidates: int = 3
+    place_max_inside: int | None = None
     place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0
     timeout: float = 90.0
@@ -153,6 +160,8 @@ class SupervisorConfig:
                      "place_turn_candidates"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.place_max_inside is not None and not self.place_max_inside >= 0:
+            raise ValueError(f"SupervisorConfig.place_max_inside must be >= 0 or None, got {self.place_max_inside}")
         if self.place_energy_ratio is not None and not self.place_energy_ratio >= 1:
             raise ValueError(f"SupervisorConfig.place_energy_ratio must be >= 1 or None, got {self.place_energy_ratio}")
         for name in ("num_candidates", "proposal_pool", "max_grasp_attempts", "num_approaches"):
@@ -513,7 +522,8 @@ class Supervisor(LeafSystem):
                                   grasps_tried=s.grasps_tried + (s.pick_plan.key_pose("grasp").X_WG,))
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
-                           place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn)
+                           place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn,
+                           place_held_inside=plan.info.get("held_inside"))
             return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
 
@@ -561,8 +571,11 @@ class Supervisor(LeafSystem):
     def _plan_place(self, context: Context, s: SupervisorState, proposals: PoseProposals):
         """First (candidate, approach) with a place plan: (plan, index, approach_W, rejections, turn):
         each candidate as proposed, then, when it fails at the place pose itself, turned about the
-        peg it would hang on (``place_turns_deg``; ``turn`` is the one planned [degrees], 0 if none)."""
+        peg it would hang on (``place_turns_deg``; ``turn`` is the one planned [degrees], 0 if none).
+        Those whose held object would run into a fixture (``place_max_inside``) are planned last."""
         planner, cfg = self.planner, self.config
+        limit = cfg.place_max_inside if s.grasp is not None and len(s.grasp) else None
+        set_aside = []  # (index, pose, approach, turn, points inside), in the order met
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
         held = s.pick_plan.held_object_xyz_G if s.pick_plan is not None else np.zeros((0, 3))
@@ -603,14 +616,32 @@ class Supervisor(LeafSystem):
                 else:
                     approaches = self._approaches(X_t, s, h)
                 for u in approaches:
+                    inside = None if limit is None else planner.held_inside_fixtures(X_t, u, s.grasp.xyz)
+                    if inside is not None and inside > limit:
+                        set_aside.append((i, X_t, u, turn, inside))
+                        if not turn:
+                            rejections.append(Rejection(
+                                RejectReason.COLLISION, "placing_motion", f"{inside} points of the grasp cloud "
+                                f"inside a fixture on the way in (more than {limit}); planned last", None, i))
+                        continue
                     out = planner.plan_place(X_t, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
                     if isinstance(out, Plan):
+                        out.info["held_inside"] = inside
                         return out, i, np.asarray(u), rejections, turn
                     if not turn:  # the turns' own failures are not reported one by one
                         rejections.append(dataclasses.replace(out, index=i))
                     if place_pose_rejection(out):  # no other direction can help this pose
                         at_pose = True  # read only before the first turn, i.e. for the candidate itself
                         break
+        for i, X_t, u, turn, inside in set_aside:
+            if planner.budget_spent(t0):
+                break
+            out = planner.plan_place(X_t, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
+            if isinstance(out, Plan):
+                out.info["held_inside"] = inside
+                return out, i, np.asarray(u), rejections, turn
+            if not turn:
+                rejections.append(dataclasses.replace(out, index=i))
         return None, -1, np.zeros(3), rejections, 0.0
 
     def _release_turns(self, X_WG: np.ndarray, hint: np.ndarray | None, held: np.ndarray, s: SupervisorState,
