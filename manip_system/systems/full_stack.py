@@ -112,9 +112,11 @@ def default_planner_config(task: str) -> PlannerConfig:
 
 #: Most points of the inspected mug cloud allowed inside a fixture on the way into a release
 #: (``SupervisorConfig.place_max_inside``). At the executed releases of 69 learned mug episodes
-#: (default and unseen instances, seeds 500-549 and 700-749), 6 of the 47 placed had 10 or more
-#: inside, and 17 of the 22 not placed.
-MUG_PLACE_MAX_INSIDE = 9
+#: (default and unseen instances at c86c1af, one grasp, no turn) the 47 placed had at most 28
+#: points inside, 6 of the 22 not placed 34 to 94. A limit of 9 (it set aside 6 of the placed
+#: releases and 17 of the others) took mug default from 44/50 to 42/50: the releases searched
+#: instead missed the peg more often than the ones set aside.
+MUG_PLACE_MAX_INSIDE = 30
 
 
 def default_supervisor_config(task: str) -> SupervisorConfig:

@@ -234,6 +234,39 @@ def _describe(rejections: tuple[Rejection, ...], n: int = 3) -> str:
                                                              if len(rejections) > n else "")
 
 
+#: ``Rejection.where`` of a (pose, approach) set aside by ``SupervisorConfig.place_max_inside``.
+_SET_ASIDE = "placing_motion"
+
+
+class _PlaceSearch:
+    """Plans (release, approach) pairs for one place search, each at most once, and counts the
+    grasp cloud's points inside the fixtures on the way in when a limit is given."""
+
+    def __init__(self, planner: Planner, q_cmd: np.ndarray, held: np.ndarray, cloud, grasp_xyz_G: np.ndarray | None):
+        self.planner, self.q_cmd, self.held, self.cloud, self.grasp = planner, q_cmd, held, cloud, grasp_xyz_G
+        self._done: dict = {}
+
+    def plan(self, X_WG: np.ndarray, approach_W: np.ndarray, limit: int | None) -> tuple[Plan | Rejection, bool]:
+        """(plan or rejection, whether it is new: not a repeat of an earlier call's)."""
+        key = (np.round(X_WG, 9).tobytes(), np.round(approach_W, 9).tobytes())
+        out = self._done.get(key)
+        if out is not None and not (out.where == _SET_ASIDE and limit is None):
+            return out, False
+        inside = None
+        if self.grasp is not None and len(self.grasp):
+            inside = self.planner.held_inside_fixtures(X_WG, approach_W, self.grasp)
+        if limit is not None and inside is not None and inside > limit:
+            out = Rejection(RejectReason.COLLISION, _SET_ASIDE, f"{inside} points of the grasp cloud inside a "
+                            f"fixture on the way in (more than {limit}); searched again last")
+        else:
+            out = self.planner.plan_place(X_WG, self.q_cmd, held_object_xyz_G=self.held, cloud=self.cloud,
+                                          approach_W=approach_W)
+            if isinstance(out, Plan):
+                out.info["held_inside"] = inside
+        self._done[key] = out
+        return out, True
+
+
 class Supervisor(LeafSystem):
     """Runs one pick-and-place episode (see the module docstring).
 
@@ -572,10 +605,10 @@ class Supervisor(LeafSystem):
         """First (candidate, approach) with a place plan: (plan, index, approach_W, rejections, turn):
         each candidate as proposed, then, when it fails at the place pose itself, turned about the
         peg it would hang on (``place_turns_deg``; ``turn`` is the one planned [degrees], 0 if none).
-        Those whose held object would run into a fixture (``place_max_inside``) are planned last."""
+        A (pose, approach) whose held object would run into a fixture (``place_max_inside``) is set
+        aside; when no candidate has a plan without those, the candidates with one set aside are
+        searched again, in order, with them allowed."""
         planner, cfg = self.planner, self.config
-        limit = cfg.place_max_inside if s.grasp is not None and len(s.grasp) else None
-        set_aside = []  # (index, pose, approach, turn, points inside), in the order met
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
         held = s.pick_plan.held_object_xyz_G if s.pick_plan is not None else np.zeros((0, 3))
@@ -592,7 +625,9 @@ class Supervisor(LeafSystem):
         if hint is not None:
             hint = np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3), (len(proposals), 3))
         unlike = self._unlike_demos(proposals)
-        rejections, tried = [], False
+        limit = cfg.place_max_inside if s.grasp is not None and len(s.grasp) else None
+        search = _PlaceSearch(planner, q_cmd, held, cloud, s.grasp.xyz if s.grasp is not None else None)
+        rejections, tried, set_aside = [], False, []
         t0 = time.perf_counter()
         for i, X in enumerate(proposals.X_WG):
             if i in unlike:
@@ -603,46 +638,49 @@ class Supervisor(LeafSystem):
                                   for j in range(i, len(proposals)))
                 break
             tried = True
-            at_pose = False  # the candidate as proposed failed at the place pose itself
-            turnable = exact is None and i < cfg.place_turn_candidates
-            for turn, X_t, h in self._release_turns(X, None if hint is None else hint[i], held, s, turnable):
-                if turn and not at_pose:
-                    break  # it failed on the way there, which turning the release does not change
-                if exact is not None:
-                    approaches = [h]
-                elif turn:  # along the peg first: the demonstration's direction turns with the release
-                    approaches = [h] + [d for d in self._approaches(X_t, s, h) if float(d @ h) < np.cos(np.radians(10.0))]
-                    approaches = approaches[: cfg.num_approaches]
-                else:
-                    approaches = self._approaches(X_t, s, h)
-                for u in approaches:
-                    inside = None if limit is None else planner.held_inside_fixtures(X_t, u, s.grasp.xyz)
-                    if inside is not None and inside > limit:
-                        set_aside.append((i, X_t, u, turn, inside))
-                        if not turn:
-                            rejections.append(Rejection(
-                                RejectReason.COLLISION, "placing_motion", f"{inside} points of the grasp cloud "
-                                f"inside a fixture on the way in (more than {limit}); planned last", None, i))
-                        continue
-                    out = planner.plan_place(X_t, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
-                    if isinstance(out, Plan):
-                        out.info["held_inside"] = inside
-                        return out, i, np.asarray(u), rejections, turn
-                    if not turn:  # the turns' own failures are not reported one by one
-                        rejections.append(dataclasses.replace(out, index=i))
-                    if place_pose_rejection(out):  # no other direction can help this pose
-                        at_pose = True  # read only before the first turn, i.e. for the candidate itself
-                        break
-        for i, X_t, u, turn, inside in set_aside:
+            h = None if hint is None else hint[i]
+            found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections)
+            if found is not None:
+                return found[0], i, found[1], rejections, found[2]
+            if aside:
+                set_aside.append((i, X, h))
+        for i, X, h in set_aside:
             if planner.budget_spent(t0):
                 break
-            out = planner.plan_place(X_t, q_cmd, held_object_xyz_G=held, cloud=cloud, approach_W=u)
-            if isinstance(out, Plan):
-                out.info["held_inside"] = inside
-                return out, i, np.asarray(u), rejections, turn
-            if not turn:
-                rejections.append(dataclasses.replace(out, index=i))
+            found, _ = self._plan_candidate(search, i, X, h, exact is not None, held, s, None, rejections)
+            if found is not None:
+                return found[0], i, found[1], rejections, found[2]
         return None, -1, np.zeros(3), rejections, 0.0
+
+    def _plan_candidate(self, search: _PlaceSearch, i: int, X: np.ndarray, hint: np.ndarray | None, exact: bool,
+                        held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list):
+        """Search one place candidate (approaches, then turns): ``((plan, approach_W, turn) or None,
+        whether a (pose, approach) was set aside for more than ``limit`` points inside a fixture)``.
+        Rejections of the candidate as proposed are appended to ``rejections``."""
+        cfg = self.config
+        at_pose = aside = False  # at_pose: the candidate as proposed failed at the place pose itself
+        turnable = not exact and i < cfg.place_turn_candidates
+        for turn, X_t, h in self._release_turns(X, hint, held, s, turnable):
+            if turn and not at_pose:
+                break  # it failed on the way there, which turning the release does not change
+            if exact:
+                approaches = [h]
+            elif turn:  # along the peg first: the demonstration's direction turns with the release
+                approaches = [h] + [d for d in self._approaches(X_t, s, h) if float(d @ h) < np.cos(np.radians(10.0))]
+                approaches = approaches[: cfg.num_approaches]
+            else:
+                approaches = self._approaches(X_t, s, h)
+            for u in approaches:
+                out, fresh = search.plan(X_t, u, limit)
+                if isinstance(out, Plan):
+                    return (out, np.asarray(u), turn), aside
+                aside |= out.where == _SET_ASIDE
+                if not turn and fresh:  # the turns' own failures are not reported one by one
+                    rejections.append(dataclasses.replace(out, index=i))
+                if place_pose_rejection(out):  # no other direction can help this pose
+                    at_pose = True  # read only before the first turn, i.e. for the candidate itself
+                    break
+        return None, aside
 
     def _release_turns(self, X_WG: np.ndarray, hint: np.ndarray | None, held: np.ndarray, s: SupervisorState,
                        allowed: bool):

@@ -105,14 +105,14 @@ def test_releases_that_all_run_into_a_fixture_are_still_planned_in_order(stack, 
     assert isinstance(plan, Plan) and index == 0 and plan.info["held_inside"] == 30
     assert planned == [pytest.approx(_release(stack, -0.01)[2, 3])]
     assert {r.index for r in rejections} == {0, 1}
-    # without the test the first candidate is planned at once
+    # without the test the first candidate is planned at once (its count still recorded)
     planned.clear()
     plan, index, _, rejections, _ = _plan(stack, monkeypatch, (-0.01, 0.02), limit=None)
-    assert index == 0 and rejections == [] and plan.info["held_inside"] is None and len(planned) == 1
+    assert index == 0 and rejections == [] and plan.info["held_inside"] == 30 and len(planned) == 1
 
 
 def test_the_threading_test_is_set_for_the_mug_only_and_checked() -> None:
-    assert default_supervisor_config("mug_on_hanger").place_max_inside == MUG_PLACE_MAX_INSIDE == 9
+    assert default_supervisor_config("mug_on_hanger").place_max_inside == MUG_PLACE_MAX_INSIDE == 30
     assert default_supervisor_config("bottle_on_tray").place_max_inside is None
     assert SupervisorConfig().place_max_inside is None
     with pytest.raises(ValueError, match="place_max_inside"):
