@@ -117,3 +117,22 @@ def test_the_threading_test_is_set_for_the_mug_only_and_checked() -> None:
     assert SupervisorConfig().place_max_inside is None
     with pytest.raises(ValueError, match="place_max_inside"):
         SupervisorConfig(place_max_inside=-1)
+
+
+def test_a_set_aside_release_is_still_turned_when_searched_again(stack, monkeypatch) -> None:
+    """Searched again without the limit, a set-aside candidate that fails at the place pose gets
+    its turns about the peg, as it would have without the test (a stub planner)."""
+    from test_release_turns import _fake_planner, _release as _peg_release, _state as _peg_state
+
+    X0 = _peg_release()
+    calls = _fake_planner(monkeypatch, stack, accept_turn=30.0)
+    monkeypatch.setattr(stack.planner, "held_inside_fixtures", lambda X, u, held: 40 if np.allclose(X, X0) else 0)
+    monkeypatch.setattr(stack.supervisor, "config",
+                        dataclasses.replace(stack.supervisor.config, place_max_inside=30))
+    proposals = PoseProposals(X0[None], np.array([1.0]), "place", {})
+    context = stack.supervisor.GetMyContextFromRoot(stack.context)
+    plan, index, _, rejections, turn = stack.supervisor._plan_place(context, _peg_state(X0), proposals)
+    assert isinstance(plan, Plan) and index == 0 and turn == 30.0
+    # never planned while set aside; searched again: as proposed (fails at the pose), then turned
+    assert calls[0] == 0.0 and 0.0 not in calls[1:] and np.abs(calls[1:]) == pytest.approx([15.0, 15.0, 30.0], abs=3.0)
+    assert [r.where for r in rejections][:1] == ["placing_motion"] and rejections[-1].where == "place"
