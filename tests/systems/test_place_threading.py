@@ -122,7 +122,9 @@ def test_the_threading_test_is_set_for_the_mug_only_and_checked() -> None:
 def test_a_set_aside_release_is_still_turned_when_searched_again(stack, monkeypatch) -> None:
     """Searched again without the limit, a set-aside candidate that fails at the place pose gets
     its turns about the peg, as it would have without the test (a stub planner)."""
-    from test_release_turns import _fake_planner, _release as _peg_release, _state as _peg_state
+    from test_release_turns import _fake_planner
+    from test_release_turns import _release as _peg_release
+    from test_release_turns import _state as _peg_state
 
     X0 = _peg_release()
     calls = _fake_planner(monkeypatch, stack, accept_turn=30.0)
