@@ -112,6 +112,11 @@ class SupervisorConfig:
             tried, in order, when a place candidate fails at the place pose itself; () disables.
         place_turn_candidates: only the first this many place candidates are turned (a low-ranked
             release, turned, spent a minute planning and still missed the peg).
+        place_along_peg: approach a release at which the held object meets a peg along the peg,
+            towards its root, first (a turned release always is). On the unseen-instance and
+            all-combined mug splits at c86c1af, 24 of the 26 releases that missed the peg had been
+            approached more than 35 degrees off the peg's true axis (median 75), the placed ones a
+            median 19-24 degrees off.
         place_max_inside: a place candidate (with the approach chosen for it) is set aside when more
             than this many points of the inspected grasp cloud lie inside a fixture at some pose of
             the final placing motion (:meth:`Planner.held_inside_fixtures`); the candidates set
@@ -145,6 +150,7 @@ class SupervisorConfig:
     put_back_height: float = 0.01
     place_turns_deg: tuple[float, ...] = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)
     place_turn_candidates: int = 3
+    place_along_peg: bool = True
     place_max_inside: int | None = None
     place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0
@@ -660,14 +666,19 @@ class Supervisor(LeafSystem):
         cfg = self.config
         at_pose = aside = False  # at_pose: the candidate as proposed failed at the place pose itself
         turnable = not exact and i < cfg.place_turn_candidates
-        for turn, X_t, h in self._release_turns(X, hint, held, s, turnable):
+        axis = None
+        if not exact and len(held) and (cfg.place_along_peg or (turnable and cfg.place_turns_deg)):
+            axis = peg_axis(X, held, s.scene.xyz)
+        # along the peg towards its root (downwards: pegs rise towards the tip)
+        along = None if axis is None else (axis.direction if axis.direction[2] <= 0 else -axis.direction)
+        for turn, X_t, h in self._release_poses(X, hint, axis, along, turnable):
             if turn and not at_pose:
                 break  # it failed on the way there, which turning the release does not change
             if exact:
                 approaches = [h]
-            elif turn:  # along the peg first: the demonstration's direction turns with the release
-                approaches = [h] + [d for d in self._approaches(X_t, s, h) if float(d @ h) < np.cos(np.radians(10.0))]
-                approaches = approaches[: cfg.num_approaches]
+            elif along is not None and (turn or cfg.place_along_peg):
+                others = [d for d in self._approaches(X_t, s, h) if float(d @ along) < np.cos(np.radians(10.0))]
+                approaches = ([along] + others)[: cfg.num_approaches]
             else:
                 approaches = self._approaches(X_t, s, h)
             for u in approaches:
@@ -682,24 +693,18 @@ class Supervisor(LeafSystem):
                     break
         return None, aside
 
-    def _release_turns(self, X_WG: np.ndarray, hint: np.ndarray | None, held: np.ndarray, s: SupervisorState,
-                       allowed: bool):
-        """``(turn [degrees], pose, approach hint)``: the candidate itself with ``hint``, then (lazily,
-        when ``allowed`` and the held object meets a peg there) its turns about the peg, each with the
-        peg's own direction towards its root (downwards: pegs rise towards the tip) as the hint.
-        At a turned release the demonstration's direction, turned with it, no longer lies along the
-        peg (87 degrees off it at the first release of mug default seed 535, where the peg's axis
-        from the clouds was 5 degrees off)."""
-        yield 0.0, X_WG, hint
+    def _release_poses(self, X_WG: np.ndarray, hint: np.ndarray | None, axis, along: np.ndarray | None,
+                       turnable: bool) -> list[tuple[float, np.ndarray, np.ndarray | None]]:
+        """``(turn [degrees], pose, approach hint)``: the candidate itself with ``hint``, then, when
+        ``turnable`` and the held object meets a peg there (``axis``), its turns about the peg, each
+        with the peg's own direction ``along`` as the hint. At a turned release the demonstration's
+        direction, turned with it, no longer lies along the peg (87 degrees off it at the first
+        release of mug default seed 535, where the peg's axis from the clouds was 5 degrees off)."""
+        poses = [(0.0, X_WG, hint)]
         turns = self.config.place_turns_deg
-        if not allowed or not turns or len(held) == 0:
-            return
-        axis = peg_axis(X_WG, held, s.scene.xyz)
-        if axis is None:
-            return
-        along = axis.direction if axis.direction[2] <= 0 else -axis.direction
-        for a, X_t in zip(turns, turned(X_WG, axis, turns)):
-            yield float(a), X_t, along
+        if turnable and turns and axis is not None:
+            poses += [(float(a), X_t, along) for a, X_t in zip(turns, turned(X_WG, axis, turns))]
+        return poses
 
     def _unlike_demos(self, proposals: PoseProposals) -> dict[int, Rejection]:
         """Rejections of the candidates whose template energy exceeds ``place_energy_ratio`` times

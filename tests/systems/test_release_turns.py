@@ -191,3 +191,26 @@ def test_turns_can_be_switched_off_and_are_checked() -> None:
         SupervisorConfig(place_turns_deg=(0.0,))
     with pytest.raises(ValueError, match="place_turns_deg"):
         SupervisorConfig(place_turns_deg=(200.0,))
+
+
+def test_a_release_on_a_peg_is_approached_along_it_first(stack, monkeypatch) -> None:
+    """Un-turned too: the peg's direction comes before the demonstration's (here 90 degrees off it)."""
+    X0 = _release()
+    approaches = []
+
+    def plan_place(X_WG, q_current, approach_W=None, **kw):
+        approaches.append(np.asarray(approach_W, dtype=float))
+        return Plan("place", (), (), (), 1.0)
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    hint = np.array([0.0, 1.0, 0.0])
+    proposals = PoseProposals(X0[None], np.array([1.0]), "place", {"approach_hint_W": hint[None]})
+    context = _sup_context(stack)
+    plan, index, approach, _, turn = stack.supervisor._plan_place(context, _state(X0), proposals)
+    assert isinstance(plan, Plan) and index == 0 and turn == 0.0 and len(approaches) == 1
+    assert abs(approach @ PEG_DIR) > 0.98 and approach[2] < 0, approach
+    # switched off, the demonstration's direction (the cone around it) comes first
+    approaches.clear()
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(stack.supervisor.config, place_along_peg=False))
+    _, _, approach, _, _ = stack.supervisor._plan_place(context, _state(X0), proposals)
+    assert approach @ hint > np.cos(np.radians(45.0)) and abs(approach @ PEG_DIR) < 0.7, approach
