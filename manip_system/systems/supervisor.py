@@ -562,7 +562,7 @@ class Supervisor(LeafSystem):
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
                            place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn,
-                           place_held_inside=plan.info.get("held_inside"))
+                           place_held_inside=plan.info.get("held_inside"), place_on_peg=plan.info.get("on_peg"))
             return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
 
@@ -684,6 +684,7 @@ class Supervisor(LeafSystem):
             for u in approaches:
                 out, fresh = search.plan(X_t, u, limit)
                 if isinstance(out, Plan):
+                    out.info["on_peg"] = along is not None
                     return (out, np.asarray(u), turn), aside
                 aside |= out.where == _SET_ASIDE
                 if not turn and fresh:  # the turns' own failures are not reported one by one

@@ -207,7 +207,7 @@ def test_a_release_on_a_peg_is_approached_along_it_first(stack, monkeypatch) -> 
     proposals = PoseProposals(X0[None], np.array([1.0]), "place", {"approach_hint_W": hint[None]})
     context = _sup_context(stack)
     plan, index, approach, _, turn = stack.supervisor._plan_place(context, _state(X0), proposals)
-    assert isinstance(plan, Plan) and index == 0 and turn == 0.0 and len(approaches) == 1
+    assert isinstance(plan, Plan) and index == 0 and turn == 0.0 and len(approaches) == 1 and plan.info["on_peg"]
     assert abs(approach @ PEG_DIR) > 0.98 and approach[2] < 0, approach
     # switched off, the demonstration's direction (the cone around it) comes first
     approaches.clear()
