@@ -678,7 +678,9 @@ class Supervisor(LeafSystem):
                 approaches = [h]
             elif along is not None and (turn or cfg.place_along_peg):
                 others = [d for d in self._approaches(X_t, s, h) if float(d @ along) < np.cos(np.radians(10.0))]
-                approaches = ([along] + others)[: cfg.num_approaches]
+                # a turned release: the peg's direction and the best other; as proposed: the peg's,
+                # then every direction it would have had without it
+                approaches = [along] + (others[: cfg.num_approaches - 1] if turn else others)
             else:
                 approaches = self._approaches(X_t, s, h)
             for u in approaches:

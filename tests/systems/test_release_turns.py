@@ -214,3 +214,23 @@ def test_a_release_on_a_peg_is_approached_along_it_first(stack, monkeypatch) -> 
     monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(stack.supervisor.config, place_along_peg=False))
     _, _, approach, _, _ = stack.supervisor._plan_place(context, _state(X0), proposals)
     assert approach @ hint > np.cos(np.radians(45.0)) and abs(approach @ PEG_DIR) < 0.7, approach
+
+
+def test_after_the_peg_direction_every_usual_approach_is_still_tried(stack, monkeypatch) -> None:
+    X0 = _release()
+    approaches = []
+
+    def plan_place(X_WG, q_current, approach_W=None, **kw):
+        approaches.append(np.asarray(approach_W, dtype=float))
+        return Rejection(RejectReason.PATH_BLOCKED, "preplace", "blocked on the way in")
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    proposals = PoseProposals(X0[None], np.array([1.0]), "place", {"approach_hint_W": np.array([[0.0, 1.0, 0.0]])})
+    # the usual directions (the cone's best, the fixed set's best): two far from the peg, one along it
+    usual = [np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0]), -PEG_DIR]
+    monkeypatch.setattr(stack.supervisor, "_approaches", lambda X, s, h: list(usual))
+    plan, *_ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert plan is None and abs(approaches[0] @ PEG_DIR) > 0.98 and approaches[0][2] < 0
+    # then every usual one but that within 10 degrees of the peg's, in order
+    assert len(approaches) == 3
+    np.testing.assert_allclose(np.stack(approaches[1:]), np.stack(usual[:2]), atol=1e-12)
