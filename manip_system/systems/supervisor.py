@@ -242,6 +242,8 @@ def _describe(rejections: tuple[Rejection, ...], n: int = 3) -> str:
 
 #: ``Rejection.where`` of a (pose, approach) set aside by ``SupervisorConfig.place_max_inside``.
 _SET_ASIDE = "placing_motion"
+#: Approach directions closer than 10 degrees count as the same one.
+_SAME_DIRECTION_COS = float(np.cos(np.radians(10.0)))
 
 
 class _PlaceSearch:
@@ -251,6 +253,7 @@ class _PlaceSearch:
     def __init__(self, planner: Planner, q_cmd: np.ndarray, held: np.ndarray, cloud, grasp_xyz_G: np.ndarray | None):
         self.planner, self.q_cmd, self.held, self.cloud, self.grasp = planner, q_cmd, held, cloud, grasp_xyz_G
         self._done: dict = {}
+        self._inside: dict = {}  # points inside the fixtures, per (pose, approach)
 
     def plan(self, X_WG: np.ndarray, approach_W: np.ndarray, limit: int | None) -> tuple[Plan | Rejection, bool]:
         """(plan or rejection, whether it is new: not a repeat of an earlier call's)."""
@@ -258,9 +261,10 @@ class _PlaceSearch:
         out = self._done.get(key)
         if out is not None and not (out.where == _SET_ASIDE and limit is None):
             return out, False
-        inside = None
-        if self.grasp is not None and len(self.grasp):
-            inside = self.planner.held_inside_fixtures(X_WG, approach_W, self.grasp)
+        if key not in self._inside:
+            self._inside[key] = (None if self.grasp is None or len(self.grasp) == 0
+                                 else self.planner.held_inside_fixtures(X_WG, approach_W, self.grasp))
+        inside = self._inside[key]
         if limit is not None and inside is not None and inside > limit:
             out = Rejection(RejectReason.COLLISION, _SET_ASIDE, f"{inside} points of the grasp cloud inside a "
                             f"fixture on the way in (more than {limit}); searched again last")
@@ -631,7 +635,7 @@ class Supervisor(LeafSystem):
         if hint is not None:
             hint = np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3), (len(proposals), 3))
         unlike = self._unlike_demos(proposals)
-        limit = cfg.place_max_inside if s.grasp is not None and len(s.grasp) else None
+        limit = cfg.place_max_inside  # no grasp cloud: nothing is counted, nothing set aside
         search = _PlaceSearch(planner, q_cmd, held, cloud, s.grasp.xyz if s.grasp is not None else None)
         rejections, tried, set_aside = [], False, []
         t0 = time.perf_counter()
@@ -677,7 +681,7 @@ class Supervisor(LeafSystem):
             if exact:
                 approaches = [h]
             elif along is not None and (turn or cfg.place_along_peg):
-                others = [d for d in self._approaches(X_t, s, h) if float(d @ along) < np.cos(np.radians(10.0))]
+                others = [d for d in self._approaches(X_t, s, h) if float(d @ along) < _SAME_DIRECTION_COS]
                 # a turned release: the peg's direction and the best other; as proposed: the peg's,
                 # then every direction it would have had without it
                 approaches = [along] + (others[: cfg.num_approaches - 1] if turn else others)
@@ -770,7 +774,7 @@ class Supervisor(LeafSystem):
                                               directions=directions_around(hint))]
         out = cone[: max(n - 1, 1)]
         if n > 1:
-            out += [d for d in fixed if min(float(d @ u) for u in out) < np.cos(np.radians(10.0))][: n - len(out)]
+            out += [d for d in fixed if min(float(d @ u) for u in out) < _SAME_DIRECTION_COS][: n - len(out)]
         return out
 
     # -- drawing ------------------------------------------------------------------------------------
