@@ -116,13 +116,19 @@ def mug_place_error(mug: Mug, hanger: Hanger, X_WH: np.ndarray, X_GO: np.ndarray
     return best[1]
 
 
+def bottle_in_tray_frame(tray: Tray, X_WT: np.ndarray, X_GO: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
+    """The pose ``X_SO`` of a bottle held as ``X_GO`` and released at ``X_WG``, in the tray's
+    surface frame S (origin on the plate's top face, +z its normal): ``X_SO[2, 3]`` is the height
+    of the bottle's base above the plate, ``X_SO[2, 2]`` the cosine of its tilt from the normal."""
+    return np.linalg.solve(X_WT @ tray.X_OS, X_WG @ X_GO)
+
+
 def bottle_place_error(
     bottle: Bottle, tray: Tray, X_WT: np.ndarray, X_GO: np.ndarray, X_WG: np.ndarray, *, margin: float = 0.012
 ) -> TargetError:
     """Error of a release pose against standing ``bottle`` (held as ``X_GO``) upright in ``tray``;
     modes are the tray's four quadrants."""
-    X_WS = X_WT @ tray.X_OS
-    X_SO = np.linalg.solve(X_WS, X_WG @ X_GO)
+    X_SO = bottle_in_tray_frame(tray, X_WT, X_GO, X_WG)
     free = np.maximum(tray.inner_half_extents - bottle.body_radius - margin, 0.0)
     outside = np.maximum(np.abs(X_SO[:2, 3]) - free, 0.0)
     dz = X_SO[2, 3] - 0.004

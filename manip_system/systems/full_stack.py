@@ -121,10 +121,11 @@ MUG_PLACE_MAX_INSIDE = 30
 
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
-    for the mug the threading test on the way into a release (``place_max_inside``)."""
+    for the mug the threading test on the way into a release (``place_max_inside``), for the bottle
+    the release seated on the tray's floor (``place_seat``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE)
-    return SupervisorConfig()
+    return SupervisorConfig(place_seat=True)
 
 
 def build_full_stack(
@@ -338,8 +339,12 @@ def _place_error(stack: FullStack, X_GO: np.ndarray | None, X_WG: np.ndarray | N
         e = targets.bottle_place_error(obj, target, X_WT, X_GO, X_WG)
     else:
         return None
-    return {"position_m": round(e.position, 4), "angle_deg": round(float(np.degrees(e.angle)), 2), "mode": e.mode,
-            "within_tolerance": bool(e.ok)}
+    out = {"position_m": round(e.position, 4), "angle_deg": round(float(np.degrees(e.angle)), 2), "mode": e.mode,
+           "within_tolerance": bool(e.ok)}
+    if isinstance(obj, Bottle):  # where the error lies: the base's height above the plate, and where on it
+        X_SO = targets.bottle_in_tray_frame(target, X_WT, X_GO, X_WG)
+        out["base_in_tray_m"] = [round(float(v), 4) for v in X_SO[:3, 3]]
+    return out
 
 
 def _jsonable(x: Any) -> Any:

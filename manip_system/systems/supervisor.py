@@ -47,6 +47,7 @@ from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
+from manip_system.systems.release_seat import beyond_fingers, seat
 from manip_system.systems.release_turns import peg_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
@@ -123,6 +124,12 @@ class SupervisorConfig:
             aside are planned, in order, only when no other has a plan. None (the default) skips the
             test: a bottle's release rests on the tray floor, while a mug threaded on its peg
             touches nothing (``default_supervisor_config`` sets it for the mug).
+        place_seat: seat each place candidate on the support under the held object
+            (:mod:`.release_seat`: its axis along the support's normal, its base ``place_seat_clearance``
+            above it) before planning; one with no support found is planned as proposed. Off by
+            default, set for the bottle by ``default_supervisor_config``: at the releases of learned
+            bottle episodes the base lay 2-4 cm under the tray's plate as proposed.
+        place_seat_clearance: the base's height above the support at a seated release [m].
         place_energy_ratio: place candidates whose template energy (``info["template_energy"]``, how
             unlike every demonstration the scene looks from them) exceeds this many times the lowest
             of the call are not tried; None tries every candidate.
@@ -152,6 +159,8 @@ class SupervisorConfig:
     place_turn_candidates: int = 3
     place_along_peg: bool = True
     place_max_inside: int | None = None
+    place_seat: bool = False
+    place_seat_clearance: float = 0.005
     place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0
     timeout: float = 90.0
@@ -163,7 +172,7 @@ class SupervisorConfig:
                 raise ValueError(f"SupervisorConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("settle_time", "inspect_settle", "min_scene_points", "min_grasp_points", "seed",
                      "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height", "floor_margin",
-                     "place_turn_candidates"):
+                     "place_turn_candidates", "place_seat_clearance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.place_max_inside is not None and not self.place_max_inside >= 0:
@@ -544,6 +553,9 @@ class Supervisor(LeafSystem):
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
                                     f"every place candidate of {len(res.proposals)} puts the gripper or the "
                                     "held object below the floor")
+            if cfg.place_seat:
+                proposals, seats = self._seated(proposals, s.grasp.xyz, s.scene.xyz)
+                s = self._info(s, place_seat=s.info.get("place_seat", []) + [seats])
             self._draw_poses("place_candidates", proposals.X_WG)
             t0 = time.perf_counter()
             plan, index, approach, rejections, turn = self._plan_place(context, s, proposals)
@@ -761,6 +773,34 @@ class Supervisor(LeafSystem):
         kept = above[:K]
         below = int(kept[-1] + 1 - len(kept)) if len(kept) else len(X)
         return proposals.take(kept), below
+
+    def _seated(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray):
+        """``proposals`` with each candidate seated on the support under the held object
+        (:func:`.release_seat.seat`; the held object is the grasp cloud beyond the finger pads),
+        their approach hints turned with them, and per candidate ``[lift mm, tilt deg]`` or None
+        where no support was found (that candidate is kept as proposed). Exact approaches (a
+        scripted proposer's) are left alone."""
+        if "approach_W" in proposals.info:
+            return proposals, []
+        held = beyond_fingers(grasp_xyz_G)
+        X = np.array(proposals.X_WG, dtype=float)
+        hint = proposals.info.get("approach_hint_W")
+        hint = None if hint is None else np.array(np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3),
+                                                                  (len(X), 3)))
+        seats = []
+        for k in range(len(X)):
+            st = seat(X[k], held, scene_xyz_W, clearance=self.config.place_seat_clearance)
+            if st is None:
+                seats.append(None)
+                continue
+            if hint is not None:
+                hint[k] = st.X_WG[:3, :3] @ X[k, :3, :3].T @ hint[k]
+            X[k] = st.X_WG
+            seats.append([round(1e3 * st.lift, 1), round(float(np.degrees(st.tilt)), 1)])
+        info = dict(proposals.info)
+        if hint is not None:
+            info["approach_hint_W"] = hint
+        return PoseProposals(X, proposals.scores, proposals.stage, info), seats
 
     def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
         """Directions of the final placing motion to try at ``X_WG``: the least blocked of the fixed
