@@ -315,8 +315,9 @@ def _place_check(stack: FullStack, obj: str, target: str) -> success.Check:
 
 
 def _released_candidate(status: SupervisorState) -> np.ndarray | None:
-    """The place candidate released, as proposed (before a turn about the peg or the planner's
-    180-degree flip of G), or None when no place plan was executed."""
+    """The place candidate released, as proposed and seated (``SupervisorConfig.place_seat``) but
+    before a turn about the peg or the planner's 180-degree flip of G; None when no place plan
+    was executed."""
     i = status.info.get("place_index")
     if i is None or status.proposals is None or status.proposals.stage != "place":
         return None
