@@ -191,3 +191,18 @@ def seat(
     lift = clearance - float((base_W - support.point) @ support.normal)
     out[:3, 3] += lift * support.normal
     return Seat(out, tilt, lift, support)
+
+
+def turned_over(X_WG: np.ndarray, held_xyz_G: np.ndarray) -> np.ndarray:
+    """``X_WG`` turned by 180 degrees about x_G through the held object's base
+    (:func:`held_axis`): a release that holds the object upside down under a support, its base
+    against the support's underside (the mirror image, through a thin tray's plate, of one that
+    stands it on the plate; an equivariant model cannot tell the two apart), turned to stand on it."""
+    X_WG = np.asarray(X_WG, dtype=np.float64)
+    base_G, _, _ = held_axis(held_xyz_G)
+    base_W = X_WG[:3, :3] @ base_G + X_WG[:3, 3]
+    R = rotation_about(X_WG[:3, 0], np.pi)
+    out = X_WG.copy()
+    out[:3, :3] = R @ X_WG[:3, :3]
+    out[:3, 3] = R @ (X_WG[:3, 3] - base_W) + base_W
+    return out

@@ -47,7 +47,7 @@ from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
-from manip_system.systems.release_seat import beyond_fingers, seat
+from manip_system.systems.release_seat import beyond_fingers, seat, turned_over
 from manip_system.systems.release_turns import peg_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
@@ -547,15 +547,17 @@ class Supervisor(LeafSystem):
             if res.proposals is None or len(res.proposals) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
                                     f"the place proposer returned no candidates{': ' + res.error if res.error else ''}")
-            proposals, below = self._above_floor(res.proposals, s.grasp.xyz)
+            pool = res.proposals
+            if cfg.place_seat:
+                pool = self._seated(pool, s.grasp.xyz, s.scene.xyz)
+            proposals, below = self._above_floor(pool, s.grasp.xyz)
             s = self._info(s, place_below_floor=s.info.get("place_below_floor", []) + [below])
+            if cfg.place_seat:
+                s = self._info(s, place_seat=s.info.get("place_seat", []) + [list(proposals.info["seat"])])
             if len(proposals) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
                                     f"every place candidate of {len(res.proposals)} puts the gripper or the "
                                     "held object below the floor")
-            if cfg.place_seat:
-                proposals, seats = self._seated(proposals, s.grasp.xyz, s.scene.xyz)
-                s = self._info(s, place_seat=s.info.get("place_seat", []) + [seats])
             self._draw_poses("place_candidates", proposals.X_WG)
             t0 = time.perf_counter()
             plan, index, approach, rejections, turn = self._plan_place(context, s, proposals)
@@ -766,41 +768,50 @@ class Supervisor(LeafSystem):
         K = self.config.num_candidates
         if self.floor_z is None or len(grasp_xyz_G) == 0:
             return (proposals if len(proposals) <= K else proposals.take(np.arange(K))), 0
-        X = np.asarray(proposals.X_WG)
-        # lowest world height of the grasp cloud at each candidate
-        low = np.min(np.einsum("kj,mj->km", X[:, 2, :3], grasp_xyz_G), axis=1) + X[:, 2, 3]
-        above = np.flatnonzero(low >= self.floor_z - self.config.floor_margin)
+        above = np.flatnonzero(self._floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G))
         kept = above[:K]
-        below = int(kept[-1] + 1 - len(kept)) if len(kept) else len(X)
+        below = int(kept[-1] + 1 - len(kept)) if len(kept) else len(proposals)
         return proposals.take(kept), below
 
-    def _seated(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray):
+    def _seated(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray) -> PoseProposals:
         """``proposals`` with each candidate seated on the support under the held object
-        (:func:`.release_seat.seat`; the held object is the grasp cloud beyond the finger pads),
-        their approach hints turned with them, and per candidate ``[lift mm, tilt deg]`` or None
-        where no support was found (that candidate is kept as proposed). Exact approaches (a
-        scripted proposer's) are left alone."""
+        (:func:`.release_seat.seat`; the held object is the grasp cloud beyond the finger pads) and
+        its approach hint turned with it. A candidate whose grasp cloud reaches below the floor is
+        first turned over about the held object's base (:func:`.release_seat.turned_over`: the
+        mirror image of a release under a thin tray) and kept so only if it then seats.
+        ``info["seat"]`` gets, per candidate, ``[lift mm, tilt deg, turned over]`` or None where it
+        is kept as proposed. Exact approaches (a scripted proposer's) are left alone."""
         if "approach_W" in proposals.info:
-            return proposals, []
+            return proposals
         held = beyond_fingers(grasp_xyz_G)
         X = np.array(proposals.X_WG, dtype=float)
         hint = proposals.info.get("approach_hint_W")
         hint = None if hint is None else np.array(np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3),
                                                                   (len(X), 3)))
+        below = ~self._floor_clear(X, grasp_xyz_G)
         seats = []
         for k in range(len(X)):
-            st = seat(X[k], held, scene_xyz_W, clearance=self.config.place_seat_clearance)
+            start = turned_over(X[k], held) if below[k] and len(held) else X[k]
+            st = seat(start, held, scene_xyz_W, clearance=self.config.place_seat_clearance)
             if st is None:
                 seats.append(None)
                 continue
             if hint is not None:
                 hint[k] = st.X_WG[:3, :3] @ X[k, :3, :3].T @ hint[k]
             X[k] = st.X_WG
-            seats.append([round(1e3 * st.lift, 1), round(float(np.degrees(st.tilt)), 1)])
-        info = dict(proposals.info)
+            seats.append([round(1e3 * st.lift, 1), round(float(np.degrees(st.tilt)), 1), bool(below[k])])
+        info = {**proposals.info, "seat": seats}
         if hint is not None:
             info["approach_hint_W"] = hint
-        return PoseProposals(X, proposals.scores, proposals.stage, info), seats
+        return PoseProposals(X, proposals.scores, proposals.stage, info)
+
+    def _floor_clear(self, X_WG: np.ndarray, grasp_xyz_G: np.ndarray) -> np.ndarray:
+        """``[K]`` bool: whether the grasp cloud at each pose ``X_WG [K, 4, 4]`` stays above the
+        floor (no point lower than ``floor_margin`` under ``floor_z``; all True without a floor)."""
+        if self.floor_z is None or len(grasp_xyz_G) == 0:
+            return np.ones(len(X_WG), dtype=bool)
+        low = np.min(np.einsum("kj,mj->km", X_WG[:, 2, :3], grasp_xyz_G), axis=1) + X_WG[:, 2, 3]
+        return low >= self.floor_z - self.config.floor_margin
 
     def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
         """Directions of the final placing motion to try at ``X_WG``: the least blocked of the fixed

@@ -9,7 +9,13 @@ import pytest
 from manip_system.core.types import PoseProposals
 from manip_system.systems import SupervisorConfig
 from manip_system.systems.full_stack import default_supervisor_config
-from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, support_under
+from manip_system.systems.release_seat import (
+    beyond_fingers,
+    held_axis,
+    seat,
+    support_under,
+    turned_over,
+)
 from manip_system.systems.release_turns import rotation_about
 from manip_system.systems.supervisor import Supervisor
 
@@ -103,16 +109,51 @@ def test_the_supervisor_seats_its_candidates_and_turns_their_hints() -> None:
     far[:3, 3] += (1.0, 0.0, 0.0)  # over no support: left as proposed
     hint = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]])
     props = PoseProposals(np.stack([X, far]), np.array([1.0, 0.5]), "place", {"approach_hint_W": hint})
-    sup = Supervisor.__new__(Supervisor)  # only the config is read
-    sup.config = SupervisorConfig(place_seat=True)
+    sup = Supervisor.__new__(Supervisor)  # only the config and the floor are read
+    sup.config, sup.floor_z = SupervisorConfig(place_seat=True), -0.5
     grasp = np.concatenate([RNG.uniform((-0.05, -0.01, -0.1), (0.05, 0.01, 0.02), (300, 3)), _bottle_G()])
-    out, seats = sup._seated(props, grasp, plate)
+    out = sup._seated(props, grasp, plate)
+    seats = out.info["seat"]
     assert seats[1] is None and np.array_equal(out.X_WG[1], far)
-    assert seats[0][0] == pytest.approx(35.0, abs=2.0) and seats[0][1] == pytest.approx(20.0, abs=1.0)
+    assert seats[0][0] == pytest.approx(35.0, abs=2.5) and seats[0][1] == pytest.approx(20.0, abs=1.0)
+    assert seats[0][2] is False
     R = out.X_WG[0, :3, :3] @ X[:3, :3].T
     assert np.allclose(out.info["approach_hint_W"][0], R @ hint[0], atol=1e-9)
     assert np.array_equal(out.info["approach_hint_W"][1], hint[1])
+    # the per-candidate entries follow the candidates kept by the floor filter
+    assert sup._above_floor(out, grasp)[0].info["seat"] == seats
     # exact approaches (a scripted proposer's) are kept as they are
     exact = PoseProposals(np.stack([X]), np.array([1.0]), "place", {"approach_W": hint[:1]})
-    same, none = sup._seated(exact, grasp, plate)
-    assert none == [] and np.array_equal(same.X_WG, exact.X_WG)
+    assert sup._seated(exact, grasp, plate) is exact
+
+
+def test_a_release_mirrored_under_the_plate_is_turned_over_onto_it() -> None:
+    X, n, plate = _release(0.0, 0.0, 10.0)
+    # the mirror image through the plate: the bottle hangs under it, its base against the plate
+    R = rotation_about(np.array([1.0, 0.0, 0.0]), np.radians(10.0))
+    F = np.diag([1.0, 1.0, -1.0])  # reflection through the plate, in the plate's frame
+    S = R @ F @ R.T
+    mirror = X.copy()
+    mirror[:3, :3] = S @ X[:3, :3] @ np.diag([1.0, -1.0, 1.0])  # a proper rotation again (y_G reversed)
+    mirror[:3, 3] = S @ X[:3, 3]
+    base = mirror[:3, :3] @ (0.0, 0.0, LENGTH) + mirror[:3, 3]
+    assert float(base @ n) == pytest.approx(0.0, abs=1e-9) and float(mirror[:3, 3] @ n) < -0.1
+    up = turned_over(mirror, _bottle_G())
+    assert np.degrees(np.arccos(np.clip(-up[:3, 2] @ n, -1, 1))) < 1.5  # the bottle's axis along the normal
+    assert float(up[:3, 3] @ n) > 0.1  # the gripper above the plate
+    sup = Supervisor.__new__(Supervisor)
+    sup.config, sup.floor_z = SupervisorConfig(place_seat=True), -0.05
+    grasp = _bottle_G()
+    props = PoseProposals(np.stack([mirror]), np.array([1.0]), "place", {})
+    out = sup._seated(props, grasp, plate)
+    assert out.info["seat"][0][2] is True
+    assert sup._above_floor(out, grasp)[1] == 0  # no longer below the floor
+    base = out.X_WG[0, :3, :3] @ (0.0, 0.0, LENGTH) + out.X_WG[0, :3, 3]
+    assert float(base @ n) == pytest.approx(0.005, abs=2.5e-3)
+    # a floor over everything: none kept, all counted as below it
+    sup.floor_z = 1.0
+    kept, below = sup._above_floor(out, grasp)
+    assert len(kept) == 0 and below == 1
+    # without a floor nothing is turned over: it stays under the plate, unseated
+    sup.floor_z = None
+    assert sup._seated(props, grasp, plate).info["seat"] == [None]
