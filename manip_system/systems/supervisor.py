@@ -255,6 +255,15 @@ _SET_ASIDE = "placing_motion"
 _SAME_DIRECTION_COS = float(np.cos(np.radians(10.0)))
 
 
+def _floor_clear(X_WG: np.ndarray, grasp_xyz_G: np.ndarray, floor_z: float | None, margin: float) -> np.ndarray:
+    """``[K]`` bool: whether the grasp cloud at each pose ``X_WG [K, 4, 4]`` stays above the floor
+    (no point lower than ``margin`` under ``floor_z``; all True without a floor or a cloud)."""
+    if floor_z is None or len(grasp_xyz_G) == 0:
+        return np.ones(len(X_WG), dtype=bool)
+    low = np.min(np.einsum("kj,mj->km", X_WG[:, 2, :3], grasp_xyz_G), axis=1) + X_WG[:, 2, 3]
+    return low >= floor_z - margin
+
+
 class _PlaceSearch:
     """Plans (release, approach) pairs for one place search, each at most once, and counts the
     grasp cloud's points inside the fixtures on the way in when a limit is given."""
@@ -552,7 +561,7 @@ class Supervisor(LeafSystem):
                 pool = self._seated(pool, s.grasp.xyz, s.scene.xyz)
             proposals, below = self._above_floor(pool, s.grasp.xyz)
             s = self._info(s, place_below_floor=s.info.get("place_below_floor", []) + [below])
-            if cfg.place_seat:
+            if "seat" in proposals.info:
                 s = self._info(s, place_seat=s.info.get("place_seat", []) + [list(proposals.info["seat"])])
             if len(proposals) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
@@ -768,7 +777,8 @@ class Supervisor(LeafSystem):
         K = self.config.num_candidates
         if self.floor_z is None or len(grasp_xyz_G) == 0:
             return (proposals if len(proposals) <= K else proposals.take(np.arange(K))), 0
-        above = np.flatnonzero(self._floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G))
+        above = np.flatnonzero(_floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, self.floor_z,
+                                            self.config.floor_margin))
         kept = above[:K]
         below = int(kept[-1] + 1 - len(kept)) if len(kept) else len(proposals)
         return proposals.take(kept), below
@@ -788,7 +798,7 @@ class Supervisor(LeafSystem):
         hint = proposals.info.get("approach_hint_W")
         hint = None if hint is None else np.array(np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3),
                                                                   (len(X), 3)))
-        below = ~self._floor_clear(X, grasp_xyz_G)
+        below = ~_floor_clear(X, grasp_xyz_G, self.floor_z, self.config.floor_margin)
         seats = []
         for k in range(len(X)):
             start = turned_over(X[k], held) if below[k] and len(held) else X[k]
@@ -804,14 +814,6 @@ class Supervisor(LeafSystem):
         if hint is not None:
             info["approach_hint_W"] = hint
         return PoseProposals(X, proposals.scores, proposals.stage, info)
-
-    def _floor_clear(self, X_WG: np.ndarray, grasp_xyz_G: np.ndarray) -> np.ndarray:
-        """``[K]`` bool: whether the grasp cloud at each pose ``X_WG [K, 4, 4]`` stays above the
-        floor (no point lower than ``floor_margin`` under ``floor_z``; all True without a floor)."""
-        if self.floor_z is None or len(grasp_xyz_G) == 0:
-            return np.ones(len(X_WG), dtype=bool)
-        low = np.min(np.einsum("kj,mj->km", X_WG[:, 2, :3], grasp_xyz_G), axis=1) + X_WG[:, 2, 3]
-        return low >= self.floor_z - self.config.floor_margin
 
     def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
         """Directions of the final placing motion to try at ``X_WG``: the least blocked of the fixed
