@@ -96,7 +96,7 @@ def support_under(
     radius: float,
     scene_xyz_W: np.ndarray,
     *,
-    below: float = 0.06,
+    below: float = 0.12,
     above: float = 0.06,
     tolerance: float = 0.003,
     min_points: int = 20,
