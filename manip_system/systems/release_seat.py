@@ -17,10 +17,11 @@ the object's axis follows the plane's normal and moves it along the normal so th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from manip_system.systems.release_turns import rotation_about
+from manip_system.systems.release_turns import rotated_about_point, rotation_about
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,15 @@ class Seat:
     support: Support
 
 
+class HeldAxis(NamedTuple):
+    """The held object's ``base`` centre [3], unit ``axis`` [3] (from the base towards the
+    gripper) and footprint ``radius`` [m], in G (:func:`held_axis`)."""
+
+    base: np.ndarray
+    axis: np.ndarray
+    radius: float
+
+
 def beyond_fingers(grasp_xyz_G: np.ndarray, *, margin: float = 0.03) -> np.ndarray:
     """The points of a grasp cloud (gripper and held object, in G) more than ``margin`` [m] beyond
     the finger pads along +z_G: the held object's, clear of the fingers."""
@@ -52,17 +62,15 @@ def beyond_fingers(grasp_xyz_G: np.ndarray, *, margin: float = 0.03) -> np.ndarr
     return xyz[xyz[:, 2] > margin]
 
 
-def held_axis(held_xyz_G: np.ndarray, *, base_band: float = 0.01,
-              slice_width: float = 0.01) -> tuple[np.ndarray, np.ndarray, float]:
-    """The held object's base centre [3], unit axis [3] (from the base towards the gripper) and
-    footprint radius [m], in G, from its points ``held_xyz_G [M, 3]`` (object only).
+def held_axis(held_xyz_G: np.ndarray, *, base_band: float = 0.01, slice_width: float = 0.01) -> HeldAxis:
+    """The held object's base, axis and footprint radius in G, from its points ``held_xyz_G
+    [M, 3]`` (object only).
 
     The axis is the line through the centroids of ``slice_width`` slices across the points'
     principal direction, the end ones left out (that direction itself when fewer than 3 inner
-    slices hold 5 points); the base
-    is where it meets the plane of the far end, moved to the centroid of the points within
-    ``base_band`` of the far end along it; the radius is the points' 90th-percentile distance from
-    the axis.
+    slices hold 5 points); the base is where it meets the plane of the far end, moved to the
+    centroid of the points within ``base_band`` of the far end along it; the radius is the points'
+    90th-percentile distance from the axis.
     """
     held = np.asarray(held_xyz_G, dtype=np.float64).reshape(-1, 3)
     centre = held.mean(axis=0)
@@ -87,7 +95,7 @@ def held_axis(held_xyz_G: np.ndarray, *, base_band: float = 0.01,
     off = held - centre - np.outer(s, u)
     base = base + off[far].mean(axis=0)
     radius = float(np.percentile(np.linalg.norm(off, axis=1), 90))
-    return base, -u, radius  # ... and return it pointing back, from the base to the gripper
+    return HeldAxis(base, -u, radius)  # ... and return it pointing back, from the base to the gripper
 
 
 def support_under(
@@ -151,7 +159,7 @@ def support_under(
 
 def seat(
     X_WG: np.ndarray,
-    held_xyz_G: np.ndarray,
+    held: HeldAxis,
     scene_xyz_W: np.ndarray,
     *,
     clearance: float = 0.005,
@@ -166,43 +174,33 @@ def seat(
 
     Args:
         X_WG: ``[4, 4]`` release pose of G.
-        held_xyz_G: ``[M, 3]`` points of the held object in G [m] (not the gripper's).
+        held: the held object's base and axis in G (:func:`held_axis` of its points, not the
+            gripper's).
         scene_xyz_W: ``[N, 3]`` scene points in W [m] (without the held object).
     """
-    held = np.asarray(held_xyz_G, dtype=np.float64).reshape(-1, 3)
-    if len(held) < 10:
-        return None
     X_WG = np.asarray(X_WG, dtype=np.float64)
-    base_G, axis_G, radius = held_axis(held)
-    base_W = X_WG[:3, :3] @ base_G + X_WG[:3, 3]
-    axis_W = X_WG[:3, :3] @ axis_G
-    support = support_under(base_W, axis_W, radius, scene_xyz_W, max_tilt=max_tilt, up=up, max_slope=max_slope)
+    base_W = X_WG[:3, :3] @ held.base + X_WG[:3, 3]
+    axis_W = X_WG[:3, :3] @ held.axis
+    support = support_under(base_W, axis_W, held.radius, scene_xyz_W, max_tilt=max_tilt, up=up,
+                            max_slope=max_slope)
     if support is None:
         return None
-    c = float(np.clip(axis_W @ support.normal, -1.0, 1.0))
-    tilt = float(np.arccos(c))
+    tilt = float(np.arccos(np.clip(axis_W @ support.normal, -1.0, 1.0)))
     if tilt > max_tilt:
         return None
     w = np.cross(axis_W, support.normal)
     R = rotation_about(w, tilt) if np.linalg.norm(w) > 1e-9 else np.eye(3)
-    out = X_WG.copy()
-    out[:3, :3] = R @ X_WG[:3, :3]
-    out[:3, 3] = R @ (X_WG[:3, 3] - base_W) + base_W
+    out = rotated_about_point(X_WG, R, base_W)
     lift = clearance - float((base_W - support.point) @ support.normal)
     out[:3, 3] += lift * support.normal
     return Seat(out, tilt, lift, support)
 
 
-def turned_over(X_WG: np.ndarray, held_xyz_G: np.ndarray) -> np.ndarray:
-    """``X_WG`` turned by 180 degrees about x_G through the held object's base
-    (:func:`held_axis`): a release that holds the object upside down under a support, its base
+def turned_over(X_WG: np.ndarray, held: HeldAxis) -> np.ndarray:
+    """``X_WG`` turned by 180 degrees about x_G through the held object's base (``held``, from
+    :func:`held_axis`): a release that holds the object upside down under a support, its base
     against the support's underside (the mirror image, through a thin tray's plate, of one that
     stands it on the plate; an equivariant model cannot tell the two apart), turned to stand on it."""
     X_WG = np.asarray(X_WG, dtype=np.float64)
-    base_G, _, _ = held_axis(held_xyz_G)
-    base_W = X_WG[:3, :3] @ base_G + X_WG[:3, 3]
-    R = rotation_about(X_WG[:3, 0], np.pi)
-    out = X_WG.copy()
-    out[:3, :3] = R @ X_WG[:3, :3]
-    out[:3, 3] = R @ (X_WG[:3, 3] - base_W) + base_W
-    return out
+    base_W = X_WG[:3, :3] @ held.base + X_WG[:3, 3]
+    return rotated_about_point(X_WG, rotation_about(X_WG[:3, 0], np.pi), base_W)

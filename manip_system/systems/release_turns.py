@@ -94,12 +94,15 @@ def rotation_about(direction: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
 
 
+def rotated_about_point(X_WG: np.ndarray, R: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """``[4, 4]``: the pose ``X_WG`` rotated by ``R [3, 3]`` (in W) about ``point [3]``."""
+    out = np.array(X_WG, dtype=np.float64)
+    out[:3, :3] = R @ out[:3, :3]
+    out[:3, 3] = R @ (out[:3, 3] - point) + point
+    return out
+
+
 def turned(X_WG: np.ndarray, axis: Axis, angles_deg: tuple[float, ...]) -> np.ndarray:
     """``[len(angles_deg), 4, 4]``: ``X_WG`` turned about ``axis`` by each angle [degrees]."""
-    X_WG = np.asarray(X_WG, dtype=np.float64)
-    out = np.repeat(X_WG[None], len(angles_deg), axis=0)
-    for k, a in enumerate(angles_deg):
-        R = rotation_about(axis.direction, np.radians(a))
-        out[k, :3, :3] = R @ X_WG[:3, :3]
-        out[k, :3, 3] = R @ (X_WG[:3, 3] - axis.point) + axis.point
-    return out
+    out = [rotated_about_point(X_WG, rotation_about(axis.direction, np.radians(a)), axis.point) for a in angles_deg]
+    return np.stack(out) if out else np.zeros((0, 4, 4))

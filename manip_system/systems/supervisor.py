@@ -47,7 +47,7 @@ from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
-from manip_system.systems.release_seat import beyond_fingers, seat, turned_over
+from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
 from manip_system.systems.release_turns import peg_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
@@ -793,7 +793,11 @@ class Supervisor(LeafSystem):
         is kept as proposed. Exact approaches (a scripted proposer's) are left alone."""
         if "approach_W" in proposals.info:
             return proposals
-        held = beyond_fingers(grasp_xyz_G)
+        points = beyond_fingers(grasp_xyz_G)
+        if len(points) < 10:  # too little of the held object to find its axis: all as proposed
+            return PoseProposals(proposals.X_WG, proposals.scores, proposals.stage,
+                                 {**proposals.info, "seat": [None] * len(proposals)})
+        held = held_axis(points)  # one held object for every candidate
         X = np.array(proposals.X_WG, dtype=float)
         hint = proposals.info.get("approach_hint_W")
         hint = None if hint is None else np.array(np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3),
@@ -801,7 +805,7 @@ class Supervisor(LeafSystem):
         below = ~_floor_clear(X, grasp_xyz_G, self.floor_z, self.config.floor_margin)
         seats = []
         for k in range(len(X)):
-            start = turned_over(X[k], held) if below[k] and len(held) else X[k]
+            start = turned_over(X[k], held) if below[k] else X[k]
             st = seat(start, held, scene_xyz_W, clearance=self.config.place_seat_clearance)
             if st is None:
                 seats.append(None)

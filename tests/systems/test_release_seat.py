@@ -71,7 +71,7 @@ def test_held_axis_and_the_points_beyond_the_fingers() -> None:
 @pytest.mark.parametrize("tilt_deg, height, slope_deg", [(20.0, -0.03, 0.0), (-12.0, -0.04, 15.0), (5.0, 0.02, -10.0)])
 def test_seat_turns_the_base_flat_onto_the_plate(tilt_deg, height, slope_deg) -> None:
     X, n, plate = _release(tilt_deg, height, slope_deg)
-    out = seat(X, _bottle_G(), plate, clearance=0.005)
+    out = seat(X, held_axis(_bottle_G()), plate, clearance=0.005)
     assert out is not None
     assert np.degrees(out.tilt) == pytest.approx(abs(tilt_deg), abs=1.0)
     assert out.lift == pytest.approx(0.005 - height, abs=2.5e-3)
@@ -86,7 +86,7 @@ def test_seat_turns_the_base_flat_onto_the_plate(tilt_deg, height, slope_deg) ->
 
 def test_no_seat_on_a_wall_nor_over_nothing_nor_when_laid_down() -> None:
     X, _, _ = _release(0.0, 0.0, 0.0)
-    bottle = _bottle_G()
+    bottle = held_axis(_bottle_G())
     assert seat(X, bottle, np.zeros((0, 3))) is None
     # a vertical wall through the base: nothing stands on it
     wall = _plane(np.array([1.0, 0.0, 0.0]), np.zeros(3))
@@ -138,7 +138,7 @@ def test_a_release_mirrored_under_the_plate_is_turned_over_onto_it() -> None:
     mirror[:3, 3] = S @ X[:3, 3]
     base = mirror[:3, :3] @ (0.0, 0.0, LENGTH) + mirror[:3, 3]
     assert float(base @ n) == pytest.approx(0.0, abs=1e-9) and float(mirror[:3, 3] @ n) < -0.1
-    up = turned_over(mirror, _bottle_G())
+    up = turned_over(mirror, held_axis(_bottle_G()))
     assert np.degrees(np.arccos(np.clip(-up[:3, 2] @ n, -1, 1))) < 1.5  # the bottle's axis along the normal
     assert float(up[:3, 3] @ n) > 0.1  # the gripper above the plate
     sup = Supervisor.__new__(Supervisor)
