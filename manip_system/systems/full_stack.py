@@ -119,12 +119,21 @@ def default_planner_config(task: str) -> PlannerConfig:
 MUG_PLACE_MAX_INSIDE = 30
 
 
+#: Releases from above first, for the mug (``SupervisorConfig.place_down_cone_deg``): its 10
+#: demonstrations release with z_G 14-24 degrees from straight down. At the executed releases of 83
+#: learned mug episodes (default with the 3000-step place model, all combined, before the cone),
+#: those within 60 degrees of down placed 48 of 66, the others 4 of 17 (most of them the mug
+#: threaded upside down, the gripper under it).
+MUG_PLACE_DOWN_CONE_DEG = 60.0
+
+
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
-    for the mug the threading test on the way into a release (``place_max_inside``), for the bottle
-    the release seated on the tray's floor (``place_seat``)."""
+    for the mug the threading test on the way into a release (``place_max_inside``) and releases
+    from above first (``place_down_cone_deg``), for the bottle the release seated on the tray's floor
+    (``place_seat``)."""
     if task == "mug_on_hanger":
-        return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE)
+        return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG)
     return SupervisorConfig(place_seat=True)
 
 

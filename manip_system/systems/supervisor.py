@@ -130,6 +130,13 @@ class SupervisorConfig:
             default, set for the bottle by ``default_supervisor_config``: at the releases of learned
             bottle episodes the base lay 2-4 cm under the tray's plate as proposed.
         place_seat_clearance: the base's height above the support at a seated release [m].
+        place_down_cone_deg: place candidates whose approach axis z_G lies more than this many
+            degrees from straight down are planned after the others, and only the first
+            ``num_candidates`` above the floor in that order are kept; None (the default) keeps the
+            proposer's order. The place model is equivariant and so blind to gravity: for the mug it
+            also proposes the release threaded on the peg upside down, the gripper under the mug,
+            which every one of the 10 demonstrations released from above (z_G within 25 degrees of
+            straight down). ``default_supervisor_config`` sets it for the mug.
         place_energy_ratio: place candidates whose template energy (``info["template_energy"]``, how
             unlike every demonstration the scene looks from them) exceeds this many times the lowest
             of the call are not tried; None tries every candidate.
@@ -161,6 +168,7 @@ class SupervisorConfig:
     place_max_inside: int | None = None
     place_seat: bool = False
     place_seat_clearance: float = 0.005
+    place_down_cone_deg: float | None = None
     place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0
     timeout: float = 90.0
@@ -177,6 +185,9 @@ class SupervisorConfig:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.place_max_inside is not None and not self.place_max_inside >= 0:
             raise ValueError(f"SupervisorConfig.place_max_inside must be >= 0 or None, got {self.place_max_inside}")
+        if self.place_down_cone_deg is not None and not 0 < self.place_down_cone_deg <= 180:
+            raise ValueError(f"SupervisorConfig.place_down_cone_deg must be in (0, 180] degrees or None, "
+                             f"got {self.place_down_cone_deg}")
         if self.place_energy_ratio is not None and not self.place_energy_ratio >= 1:
             raise ValueError(f"SupervisorConfig.place_energy_ratio must be >= 1 or None, got {self.place_energy_ratio}")
         for name in ("num_candidates", "proposal_pool", "max_grasp_attempts", "num_approaches"):
@@ -559,8 +570,11 @@ class Supervisor(LeafSystem):
             pool = res.proposals
             if cfg.place_seat:
                 pool = self._seated(pool, s.grasp.xyz, s.scene.xyz)
-            proposals, below = self._above_floor(pool, s.grasp.xyz)
+            proposals, below = self._above_floor(pool, s.grasp.xyz, prefer=self._from_above(pool))
             s = self._info(s, place_below_floor=s.info.get("place_below_floor", []) + [below])
+            if "from_above" in proposals.info:
+                s = self._info(s, place_from_above=s.info.get("place_from_above", []) + [
+                    [bool(v) for v in proposals.info["from_above"]]])
             if "seat" in proposals.info:
                 s = self._info(s, place_seat=s.info.get("place_seat", []) + [list(proposals.info["seat"])])
             if len(proposals) == 0:
@@ -640,7 +654,8 @@ class Supervisor(LeafSystem):
         peg it would hang on (``place_turns_deg``; ``turn`` is the one planned [degrees], 0 if none).
         A (pose, approach) whose held object would run into a fixture (``place_max_inside``) is set
         aside; when no candidate has a plan without those, the candidates with one set aside are
-        searched again, in order, with them allowed."""
+        searched again, in order, with them allowed. Candidates marked ``info["from_above"]`` are
+        searched before the others (each group in rank order)."""
         planner, cfg = self.planner, self.config
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
@@ -661,14 +676,17 @@ class Supervisor(LeafSystem):
         limit = cfg.place_max_inside  # no grasp cloud: nothing is counted, nothing set aside
         search = _PlaceSearch(planner, q_cmd, held, cloud, s.grasp.xyz if s.grasp is not None else None)
         rejections, tried, set_aside = [], False, []
+        # releases from above first (``place_down_cone_deg``), each group in rank order
+        above = proposals.info.get("from_above")
+        order = list(range(len(proposals))) if above is None else sorted(range(len(proposals)), key=lambda j: not above[j])
         t0 = time.perf_counter()
-        for i, X in enumerate(proposals.X_WG):
+        for k, i in enumerate(order):
+            X = proposals.X_WG[i]
             if i in unlike:
                 rejections.append(unlike[i])
                 continue
             if tried and planner.budget_spent(t0):
-                rejections.extend(unlike.get(j) or planner.budget_rejections([j], t0)[0]
-                                  for j in range(i, len(proposals)))
+                rejections.extend(unlike.get(j) or planner.budget_rejections([j], t0)[0] for j in order[k:])
                 break
             tried = True
             h = None if hint is None else hint[i]
@@ -770,18 +788,36 @@ class Supervisor(LeafSystem):
             keep &= ~(near & (np.arccos(np.clip(cos, -1.0, 1.0)) < self.config.regrasp_angle))
         return proposals if keep.all() else proposals.take(np.flatnonzero(keep))
 
-    def _above_floor(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray) -> tuple[PoseProposals, int]:
+    def _above_floor(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray,
+                     prefer: np.ndarray | None = None) -> tuple[PoseProposals, int]:
         """The first ``num_candidates`` of ``proposals`` at which the grasp cloud stays above the
         floor (no point lower than ``floor_margin`` under ``floor_z``), order kept, and the number of
-        candidates skipped before them for going below it."""
+        candidates skipped before the last of them for going below it. With ``prefer`` (``[K]``
+        bool), the preferred ones are taken first and the rest fill up; ``info["from_above"]`` then
+        marks them (:meth:`_plan_place` searches them first)."""
         K = self.config.num_candidates
+        n = len(proposals)
         if self.floor_z is None or len(grasp_xyz_G) == 0:
-            return (proposals if len(proposals) <= K else proposals.take(np.arange(K))), 0
-        above = np.flatnonzero(_floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, self.floor_z,
-                                            self.config.floor_margin))
-        kept = above[:K]
-        below = int(kept[-1] + 1 - len(kept)) if len(kept) else len(proposals)
-        return proposals.take(kept), below
+            clear = np.ones(n, dtype=bool)
+        else:
+            clear = _floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, self.floor_z, self.config.floor_margin)
+        if prefer is None:
+            kept = np.flatnonzero(clear)[:K]
+        else:
+            kept = np.sort(np.concatenate([np.flatnonzero(clear & prefer), np.flatnonzero(clear & ~prefer)])[:K])
+        below = int(np.count_nonzero(~clear[: kept[-1] + 1])) if len(kept) else n
+        out = proposals.take(kept)
+        if prefer is not None:
+            out = PoseProposals(out.X_WG, out.scores, out.stage, {**out.info, "from_above": prefer[kept].tolist()})
+        return out, below
+
+    def _from_above(self, proposals: PoseProposals) -> np.ndarray | None:
+        """``[K]`` bool: candidates whose z_G lies within ``place_down_cone_deg`` of straight down
+        (None when the cone is off)."""
+        cone = self.config.place_down_cone_deg
+        if cone is None:
+            return None
+        return -np.asarray(proposals.X_WG)[:, 2, 2] >= np.cos(np.radians(cone)) - 1e-12
 
     def _seated(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray) -> PoseProposals:
         """``proposals`` with each candidate seated on the support under the held object

@@ -10,7 +10,8 @@ import pytest
 from _stubs import FixedProposer
 
 from manip_system.core.types import PointCloud, PoseProposals
-from manip_system.planning.plans import Plan
+from manip_system.planning.ik import RejectReason
+from manip_system.planning.plans import Plan, Rejection
 from manip_system.sim.tasks import sample_task_scenario
 from manip_system.systems import SupervisorConfig, build_full_stack
 from manip_system.systems.full_stack import MUG_PLACE_MAX_INSIDE, default_supervisor_config
@@ -138,3 +139,28 @@ def test_a_set_aside_release_is_still_turned_when_searched_again(stack, monkeypa
     # never planned while set aside; searched again: as proposed (fails at the pose), then turned
     assert calls[0] == 0.0 and 0.0 not in calls[1:] and np.abs(calls[1:]) == pytest.approx([15.0, 15.0, 30.0], abs=3.0)
     assert [r.where for r in rejections][:1] == ["placing_motion"] and rejections[-1].where == "place"
+
+
+def test_releases_from_above_are_searched_first(stack, monkeypatch) -> None:
+    """Candidates marked ``from_above`` are planned before the others, each group in rank order; the
+    mug's default configuration sets the 60-degree cone, the bottle's does not."""
+    planned = []
+
+    def plan_place(X_WG, q_current, **kw):
+        planned.append(round(float(X_WG[2, 3]), 4))
+        return Rejection(RejectReason.UNREACHABLE, "place", "test")
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    heights = (0.02, 0.03, 0.04, 0.05)
+    X = np.stack([_release(stack, h) for h in heights])
+    proposals = PoseProposals(X, np.linspace(1.0, 0.5, 4), "place", {"from_above": [False, True, False, True]})
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(
+        stack.supervisor.config, place_max_inside=None, place_turn_candidates=0, place_along_peg=False, num_approaches=1))
+    context = stack.supervisor.GetMyContextFromRoot(stack.context)
+    plan, index, _, rejections, _ = stack.supervisor._plan_place(context, _state(CLUSTER_G), proposals)
+    assert plan is None and index == -1
+    first_of = [planned.index(round(float(X[i, 2, 3]), 4)) for i in range(4)]
+    assert first_of[1] < first_of[3] < first_of[0] < first_of[2]
+    assert [r.index for r in rejections][:1] == [1]
+    assert default_supervisor_config("mug_on_hanger").place_down_cone_deg == 60.0
+    assert default_supervisor_config("bottle_on_tray").place_down_cone_deg is None

@@ -177,6 +177,39 @@ def test_candidates_that_put_the_grasp_cloud_below_the_floor_are_skipped():
     assert kept.info["template_energy"] == [0, 1, 2] and below == 0
 
 
+def test_releases_from_above_are_preferred_when_the_cone_is_set():
+    """With ``place_down_cone_deg=60``: a candidate whose z_G lies 50 degrees from straight down
+    counts as from above, one 70 or 180 degrees off does not; the first ``num_candidates`` above the
+    floor are taken from above first, kept in rank order and marked in ``info["from_above"]``."""
+    def tilted(deg: float) -> np.ndarray:  # z_G ``deg`` degrees from straight down, 30 cm up
+        a = np.radians(deg)
+        X = np.eye(4)
+        X[:3, :3] = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]]) @ np.diag(
+            [1.0, -1.0, -1.0])
+        X[2, 3] = 0.3
+        return X
+
+    degs = [180.0, 10.0, 70.0, 50.0, 20.0, 60.5]
+    X = np.stack([tilted(d) for d in degs])
+    np.testing.assert_allclose(np.degrees(np.arccos(-X[:, 2, 2])), degs, atol=1e-9)
+    props = PoseProposals(X, np.linspace(1.0, 0.5, len(X)), "place", {"template_energy": list(range(len(X)))})
+    fake = SimpleNamespace(config=SupervisorConfig(num_candidates=3, place_down_cone_deg=60.0), floor_z=None)
+    prefer = Supervisor._from_above(fake, props)
+    np.testing.assert_array_equal(prefer, [False, True, False, True, True, False])
+    kept, below = Supervisor._above_floor(fake, props, np.zeros((5, 3)), prefer=prefer)
+    np.testing.assert_array_equal(kept.X_WG, X[[1, 3, 4]])
+    assert kept.info["from_above"] == [True, True, True] and kept.info["template_energy"] == [1, 3, 4]
+    assert below == 0
+    fake.config = SupervisorConfig(num_candidates=4, place_down_cone_deg=60.0)
+    kept, _ = Supervisor._above_floor(fake, props, np.zeros((5, 3)), prefer=prefer)
+    np.testing.assert_array_equal(kept.X_WG, X[[0, 1, 3, 4]])  # filled up with the best other, in rank order
+    assert kept.info["from_above"] == [False, True, True, True]
+    fake.config = SupervisorConfig(num_candidates=3)
+    assert Supervisor._from_above(fake, props) is None
+    with pytest.raises(ValueError, match="place_down_cone_deg"):
+        SupervisorConfig(place_down_cone_deg=0.0)
+
+
 def test_place_candidates_unlike_the_demonstrations_are_not_tried():
     """Energies above 3x the lowest of the call are rejected with their values; without energies, or
     with ``place_energy_ratio=None``, nothing is."""
