@@ -120,9 +120,9 @@ MUG_PLACE_MAX_INSIDE = 30
 
 
 #: Releases from above first, for the mug (``SupervisorConfig.place_down_cone_deg``): its 10
-#: demonstrations release with z_G 14-24 degrees from straight down. At the executed releases of 83
-#: learned mug episodes (default with the 3000-step place model, all combined, before the cone),
-#: those within 60 degrees of down placed 48 of 66, the others 4 of 17 (most of them the mug
+#: demonstrations release with z_G 14-24 degrees from straight down. At the executed releases of 99
+#: learned mug episodes before the cone (default and all combined, with a 3000-step place model),
+#: those within 60 degrees of down placed 61 of 80, the others 4 of 19 (most of them the mug
 #: threaded upside down, the gripper under it).
 MUG_PLACE_DOWN_CONE_DEG = 60.0
 
