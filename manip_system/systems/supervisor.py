@@ -797,10 +797,7 @@ class Supervisor(LeafSystem):
         marks them (:meth:`_plan_place` searches them first)."""
         K = self.config.num_candidates
         n = len(proposals)
-        if self.floor_z is None or len(grasp_xyz_G) == 0:
-            clear = np.ones(n, dtype=bool)
-        else:
-            clear = _floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, self.floor_z, self.config.floor_margin)
+        clear = _floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, self.floor_z, self.config.floor_margin)
         if prefer is None:
             kept = np.flatnonzero(clear)[:K]
         else:
