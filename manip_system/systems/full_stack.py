@@ -126,6 +126,14 @@ MUG_PLACE_MAX_INSIDE = 30
 #: threaded upside down, the gripper under it).
 MUG_PLACE_DOWN_CONE_DEG = 60.0
 
+#: A mug release at which the peg's axis passes fewer than this many body radii from the mug's axis
+#: is set aside (``SupervisorConfig.place_min_body_radii``). At the executed releases of three
+#: learned mug default episodes that missed the peg (510, 527, 546 at b19dfd2) the peg ran 0.2-0.4
+#: radii from it as found from the clouds (0.1-0.6 by ground truth); of 16 unseen-instance ones
+#: (700-715), only 2 lay under 0.5 (placed: 700 at 0.39, whose every candidate lay under it; not:
+#: 714 at 0.33).
+MUG_PLACE_MIN_BODY_RADII = 0.5
+
 
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
@@ -133,7 +141,8 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     from above first (``place_down_cone_deg``), for the bottle the release seated on the tray's floor
     (``place_seat``)."""
     if task == "mug_on_hanger":
-        return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG)
+        return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,
+                                place_min_body_radii=MUG_PLACE_MIN_BODY_RADII)
     return SupervisorConfig(place_seat=True)
 
 

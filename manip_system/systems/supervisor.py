@@ -45,6 +45,7 @@ from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
+from manip_system.systems.held_body import fit_body, peg_through_body
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
@@ -124,6 +125,12 @@ class SupervisorConfig:
             aside are planned, in order, only when no other has a plan. None (the default) skips the
             test: a bottle's release rests on the tray floor, while a mug threaded on its peg
             touches nothing (``default_supervisor_config`` sets it for the mug).
+        place_min_body_radii: a place candidate at which the peg's axis (from the clouds, as for
+            the turns) passes fewer than this many body radii from the held object's own axis (a
+            cylinder fitted to the inspected grasp cloud, :mod:`.held_body`) would run the peg
+            through the body, not the handle: it is set aside, and planned, in order, only when no
+            other has a plan. None (the default) skips the test; ``default_supervisor_config`` sets
+            it for the mug.
         place_seat: seat each place candidate on the support under the held object
             (:mod:`.release_seat`: its axis along the support's normal, its base ``place_seat_clearance``
             above it) before planning; one with no support found is planned as proposed. Off by
@@ -166,6 +173,7 @@ class SupervisorConfig:
     place_turn_candidates: int = 3
     place_along_peg: bool = True
     place_max_inside: int | None = None
+    place_min_body_radii: float | None = None
     place_seat: bool = False
     place_seat_clearance: float = 0.005
     place_down_cone_deg: float | None = None
@@ -183,6 +191,8 @@ class SupervisorConfig:
                      "place_turn_candidates", "place_seat_clearance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.place_min_body_radii is not None and not self.place_min_body_radii > 0:
+            raise ValueError(f"SupervisorConfig.place_min_body_radii must be > 0 or None, got {self.place_min_body_radii}")
         if self.place_max_inside is not None and not self.place_max_inside >= 0:
             raise ValueError(f"SupervisorConfig.place_max_inside must be >= 0 or None, got {self.place_max_inside}")
         if self.place_down_cone_deg is not None and not 0 < self.place_down_cone_deg <= 180:
@@ -264,6 +274,9 @@ def _describe(rejections: tuple[Rejection, ...], n: int = 3) -> str:
 _SET_ASIDE = "placing_motion"
 #: Approach directions closer than 10 degrees count as the same one.
 _SAME_DIRECTION_COS = float(np.cos(np.radians(10.0)))
+#: The held mug's body is fitted to the inspected grasp cloud this far beyond the finger pads along
+#: +z_G [m] (nearer, the fingers' own points).
+_BODY_MARGIN = 0.02
 
 
 def _floor_clear(X_WG: np.ndarray, grasp_xyz_G: np.ndarray, floor_z: float | None, margin: float) -> np.ndarray:
@@ -675,6 +688,9 @@ class Supervisor(LeafSystem):
         unlike = self._unlike_demos(proposals)
         limit = cfg.place_max_inside  # no grasp cloud: nothing is counted, nothing set aside
         search = _PlaceSearch(planner, q_cmd, held, cloud, s.grasp.xyz if s.grasp is not None else None)
+        body = None
+        if cfg.place_min_body_radii is not None and s.grasp is not None:
+            body = fit_body(beyond_fingers(s.grasp.xyz, margin=_BODY_MARGIN))
         rejections, tried, set_aside = [], False, []
         # releases from above first (``place_down_cone_deg``), each group in rank order
         above = proposals.info.get("from_above")
@@ -690,7 +706,7 @@ class Supervisor(LeafSystem):
                 break
             tried = True
             h = None if hint is None else hint[i]
-            found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections)
+            found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections, body)
             if found is not None:
                 return found[0], i, found[1], rejections, found[2]
             if aside:
@@ -704,9 +720,11 @@ class Supervisor(LeafSystem):
         return None, -1, np.zeros(3), rejections, 0.0
 
     def _plan_candidate(self, search: _PlaceSearch, i: int, X: np.ndarray, hint: np.ndarray | None, exact: bool,
-                        held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list):
+                        held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list,
+                        body=None):
         """Search one place candidate (approaches, then turns): ``((plan, approach_W, turn) or None,
-        whether a (pose, approach) was set aside for more than ``limit`` points inside a fixture)``.
+        whether it was set aside: a (pose, approach) for more than ``limit`` points inside a fixture,
+        or, with the held object's ``body`` (:func:`.held_body.fit_body`), the peg through it)``.
         Rejections of the candidate as proposed are appended to ``rejections``."""
         cfg = self.config
         at_pose = aside = False  # at_pose: the candidate as proposed failed at the place pose itself
@@ -714,6 +732,14 @@ class Supervisor(LeafSystem):
         axis = None
         if not exact and len(held) and (cfg.place_along_peg or (turnable and cfg.place_turns_deg)):
             axis = peg_axis(X, held, s.scene.xyz)
+        if body is not None and axis is not None:
+            radii = peg_through_body(body, X, axis.point, axis.direction)
+            if radii < cfg.place_min_body_radii:
+                rejections.append(Rejection(RejectReason.COLLISION, _SET_ASIDE, f"the peg's axis passes "
+                                            f"{radii:.2f} body radii from the held object's axis (fewer than "
+                                            f"{cfg.place_min_body_radii:g}): through its body; searched again last",
+                                            None, i))
+                return None, True
         # along the peg towards its root (downwards: pegs rise towards the tip)
         along = None if axis is None else (axis.direction if axis.direction[2] <= 0 else -axis.direction)
         for turn, X_t, h in self._release_poses(X, hint, axis, along, turnable):

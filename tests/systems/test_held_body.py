@@ -1,0 +1,137 @@
+"""The held mug's body fitted as a cylinder (synthetic clouds), and the supervisor setting aside a
+release that would run the peg through it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from manip_system.core.types import PointCloud, PoseProposals
+from manip_system.planning.plans import Rejection
+from manip_system.systems import SupervisorConfig
+from manip_system.systems.full_stack import default_supervisor_config
+from manip_system.systems.held_body import fit_body, line_distance, peg_through_body
+from manip_system.systems.release_turns import Axis, rotation_about
+
+RNG = np.random.default_rng(5)
+RADIUS = 0.04
+
+
+def _mug_G(tilt_deg: float = 8.0, half_view: bool = True, n: int = 700) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A mug held at its rim, as a partial cloud in G: the body's side (radius 4 cm, 3 to 10 cm
+    beyond the pads, its axis tilted ``tilt_deg`` from z_G about x_G and 4 cm off G's origin along
+    y_G), seen from one side only with ``half_view``, plus a handle: a bar 6 to 7 cm from the axis.
+    Returns (points, axis point, axis direction)."""
+    R = rotation_about(np.array([1.0, 0.0, 0.0]), np.radians(tilt_deg))
+    origin = np.array([0.0, -RADIUS, 0.0])
+    phi = RNG.uniform(-np.pi / 2, np.pi / 2, n) if half_view else RNG.uniform(0, 2 * np.pi, n)
+    z = RNG.uniform(0.03, 0.10, n)
+    side = np.stack([RADIUS * np.cos(phi), RADIUS * np.sin(phi), z], axis=1)
+    bar = np.stack([RNG.uniform(0.06, 0.07, 80), RNG.uniform(-0.006, 0.006, 80), RNG.uniform(0.04, 0.09, 80)], axis=1)
+    pts = np.concatenate([side, bar]) + RNG.normal(0.0, 0.0007, (n + 80, 3))
+    return pts @ R.T + origin, origin, R[:, 2]
+
+
+@pytest.mark.parametrize("tilt_deg,half_view", [(0.0, False), (8.0, True), (15.0, True)])
+def test_the_body_axis_and_radius_are_found(tilt_deg, half_view) -> None:
+    pts, p, u = _mug_G(tilt_deg, half_view)
+    body = fit_body(pts)
+    assert body is not None
+    angle = np.degrees(np.arccos(min(1.0, abs(float(body.direction @ u)))))
+    assert angle < 4.0, angle
+    assert line_distance(body.point, body.direction, p, u) < 0.004
+    assert abs(body.radius - RADIUS) < 0.003, body.radius
+    assert body.inliers > 0.6
+
+
+def test_no_body_from_too_few_points_or_a_flat_patch() -> None:
+    assert fit_body(_mug_G()[0][:30]) is None
+    flat = np.stack([RNG.uniform(-0.05, 0.05, 500), RNG.uniform(-0.05, 0.05, 500), np.full(500, 0.05)], axis=1)
+    assert fit_body(flat) is None  # no circle of a mug's radius holds most of a plane's points
+
+
+def test_line_distance_and_the_peg_in_body_radii() -> None:
+    assert line_distance(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0.0, 0.3]), np.array([0, 1.0, 0])) == \
+        pytest.approx(0.3)
+    assert line_distance(np.zeros(3), np.array([1.0, 0, 0]), np.array([5.0, 0.2, 0]), np.array([1.0, 0, 0])) == \
+        pytest.approx(0.2)
+    pts, _, _ = _mug_G(0.0, False)
+    body = fit_body(pts)
+    X = np.eye(4)
+    X[:3, 3] = (0.5, 0.0, 0.3)
+    axis_W = X[:3, :3] @ body.point + X[:3, 3]
+    # a peg along x_W through the body's axis, and one through the handle's hole (1.6 radii out)
+    assert peg_through_body(body, X, axis_W + [0, 0, 0.06], np.array([1.0, 0, 0])) < 0.1
+    hole = axis_W + [0.0, 0.0, 0.06] + [0.0, 1.6 * body.radius, 0.0]
+    assert peg_through_body(body, X, hole, np.array([1.0, 0, 0])) == pytest.approx(1.6, abs=0.1)
+
+
+def test_the_body_test_is_set_for_the_mug_only_and_checked() -> None:
+    assert SupervisorConfig().place_min_body_radii is None
+    assert default_supervisor_config("mug_on_hanger").place_min_body_radii == 0.5
+    assert default_supervisor_config("bottle_on_tray").place_min_body_radii is None
+    with pytest.raises(ValueError, match="place_min_body_radii"):
+        SupervisorConfig(place_min_body_radii=0.0)
+
+
+@pytest.fixture(scope="module")
+def stack():
+    from _stubs import FixedProposer
+
+    from manip_system.sim.tasks import sample_task_scenario
+    from manip_system.systems import build_full_stack
+
+    far = np.tile(np.diag([1.0, -1.0, -1.0, 1.0]), (2, 1, 1))
+    far[:, :3, 3] = (2.5, 0.0, 0.1)
+    return build_full_stack(sample_task_scenario("mug_on_hanger", 0), pick_proposer=FixedProposer(far),
+                            place_proposer=FixedProposer(far, "place"), num_candidates=2)
+
+
+def test_a_release_with_the_peg_through_the_body_is_planned_last(stack, monkeypatch) -> None:
+    """A peg along x_W: the first candidate holds the mug with its axis crossing the peg's, the
+    second 1.6 body radii beside it (the handle's hole). The second is planned first; alone, the
+    first is still planned, after the set-aside search."""
+    import dataclasses
+
+    from manip_system.planning.plans import Plan
+    from manip_system.systems import supervisor as sup_mod
+    from manip_system.systems.release_seat import beyond_fingers
+    from manip_system.systems.supervisor import SupervisorState
+
+    held_G, _, _ = _mug_G(0.0, True)
+    body = fit_body(beyond_fingers(held_G, margin=0.02))
+    peg_point, peg_dir = np.array([0.5, -0.2, 0.35]), np.array([1.0, 0.0, 0.0])
+    down = np.diag([1.0, -1.0, -1.0, 1.0])
+
+    def release(offset: float) -> np.ndarray:
+        X = down.copy()
+        X[:3, 3] = peg_point + [0.0, offset, 0.0] - down[:3, :3] @ body.point  # body axis through it
+        return X
+
+    monkeypatch.setattr(sup_mod, "peg_axis", lambda X, held, scene, **kw: Axis(peg_point, peg_dir, 40))
+    planned = []
+
+    def plan_place(X_WG, q_current, **kw):
+        planned.append(round(float(X_WG[1, 3]), 4))
+        return Plan("place", (), (), (), 1.0)
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(
+        stack.supervisor.config, place_max_inside=None, place_min_body_radii=0.5, place_down_cone_deg=None))
+    pick = Plan("pick", (), (), (), 0.0, held_object_xyz_G=held_G)
+    scene = RNG.uniform((0.3, -0.4, 0.0), (0.6, -0.1, 0.01), (200, 3))
+    s = SupervisorState(pick_plan=pick, scene=PointCloud(scene, np.full_like(scene, 0.5), frame="W"),
+                        grasp=PointCloud(held_G, np.full_like(held_G, 0.5), frame="G"))
+    context = stack.supervisor.GetMyContextFromRoot(stack.context)
+    X = np.stack([release(0.0), release(1.6 * body.radius)])
+    assert peg_through_body(body, X[0], peg_point, peg_dir) < 0.1
+    assert peg_through_body(body, X[1], peg_point, peg_dir) == pytest.approx(1.6, abs=0.05)
+    plan, index, _, rejections, _ = stack.supervisor._plan_place(context, s, PoseProposals(X, np.array([1.0, 0.9]),
+                                                                                          "place", {}))
+    assert isinstance(plan, Plan) and index == 1
+    assert planned == [pytest.approx(X[1, 1, 3], abs=1e-4)]  # the first was never planned
+    assert len(rejections) == 1 and isinstance(rejections[0], Rejection) and rejections[0].index == 0
+    assert "body radii" in rejections[0].detail and rejections[0].where == "placing_motion"
+    planned.clear()
+    plan, index, _, _, _ = stack.supervisor._plan_place(context, s, PoseProposals(X[:1], np.ones(1), "place", {}))
+    assert isinstance(plan, Plan) and index == 0 and planned == [pytest.approx(X[0, 1, 3], abs=1e-4)]
