@@ -9,7 +9,7 @@ import numpy as np
 
 from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.demos.scripted import grasp_candidates, place_reachable_first, place_target
-from manip_system.sim.tasks import TASK_OBJECTS
+from manip_system.sim.tasks import TASK_OBJECTS, sample_task_scenario
 from manip_system.systems.proposer import ranked
 
 
@@ -90,3 +90,14 @@ class GroundTruthPlace:
             X_WG = np.concatenate([decoy, X_WG])
             info = {k: np.repeat(v, 2, axis=0) for k, v in info.items()} | {"template_energy": [10.0, 1.0]}
         return PoseProposals(X_WG, np.zeros(len(X_WG)), "place", info)
+
+
+def idle_mug_stack():
+    """A mug full stack whose stub proposers return only two poses out of reach (2.5 m away): for
+    tests that call its supervisor's methods directly."""
+    from manip_system.systems import build_full_stack
+
+    far = np.tile(np.diag([1.0, -1.0, -1.0, 1.0]), (2, 1, 1))
+    far[:, :3, 3] = (2.5, 0.0, 0.1)
+    return build_full_stack(sample_task_scenario("mug_on_hanger", 0), pick_proposer=FixedProposer(far),
+                            place_proposer=FixedProposer(far, "place"), num_candidates=2)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _stubs import idle_mug_stack
 
 from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.plans import Rejection
@@ -76,15 +77,7 @@ def test_the_body_test_is_set_for_the_mug_only_and_checked() -> None:
 
 @pytest.fixture(scope="module")
 def stack():
-    from _stubs import FixedProposer
-
-    from manip_system.sim.tasks import sample_task_scenario
-    from manip_system.systems import build_full_stack
-
-    far = np.tile(np.diag([1.0, -1.0, -1.0, 1.0]), (2, 1, 1))
-    far[:, :3, 3] = (2.5, 0.0, 0.1)
-    return build_full_stack(sample_task_scenario("mug_on_hanger", 0), pick_proposer=FixedProposer(far),
-                            place_proposer=FixedProposer(far, "place"), num_candidates=2)
+    return idle_mug_stack()
 
 
 def test_a_release_with_the_peg_through_the_body_is_planned_last(stack, monkeypatch) -> None:

@@ -7,13 +7,12 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _stubs import FixedProposer
+from _stubs import idle_mug_stack
 
 from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.plans import Plan, Rejection
-from manip_system.sim.tasks import sample_task_scenario
-from manip_system.systems import SupervisorConfig, build_full_stack
+from manip_system.systems import SupervisorConfig
 from manip_system.systems.release_turns import peg_axis, rotation_about, turned
 from manip_system.systems.supervisor import SupervisorState
 
@@ -104,10 +103,7 @@ def test_turned_poses_rotate_about_the_axis() -> None:
 
 @pytest.fixture(scope="module")
 def stack():
-    far = np.tile(np.diag([1.0, -1.0, -1.0, 1.0]), (2, 1, 1))
-    far[:, :3, 3] = (2.5, 0.0, 0.1)
-    return build_full_stack(sample_task_scenario("mug_on_hanger", 0), pick_proposer=FixedProposer(far),
-                            place_proposer=FixedProposer(far, "place"), num_candidates=2)
+    return idle_mug_stack()
 
 
 def _sup_context(stack):
