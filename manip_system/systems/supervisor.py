@@ -112,6 +112,11 @@ class SupervisorConfig:
         put_back_height: the put-back releases the object this much above where it was grasped [m].
         place_turns_deg: turns [degrees] about the peg a release hangs on (:mod:`.release_turns`)
             tried, in order, when a place candidate fails at the place pose itself; () disables.
+        place_slides_m: slides [m] along the peg a release hangs on (its direction from the clouds),
+            tried, in order, after the turns, for the same candidates; () (the default) disables. A
+            mug threaded on the peg hangs wherever along it: mug default seed 516 (at 5e7a5b6 no
+            place plan in either grasp, the fingers 2-19 mm into the hanger at every release) was
+            placed with its first candidate slid 2 cm.
         place_turn_candidates: only the first this many place candidates are turned (a low-ranked
             release, turned, spent a minute planning and still missed the peg).
         place_along_peg: approach a release at which the held object meets a peg along the peg,
@@ -170,6 +175,7 @@ class SupervisorConfig:
     regrasp_angle: float = 0.5
     put_back_height: float = 0.01
     place_turns_deg: tuple[float, ...] = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)
+    place_slides_m: tuple[float, ...] = ()
     place_turn_candidates: int = 3
     place_along_peg: bool = True
     place_max_inside: int | None = None
@@ -208,6 +214,11 @@ class SupervisorConfig:
             raise ValueError(f"SupervisorConfig.place_turns_deg must hold non-zero angles in [-180, 180] degrees, "
                              f"got {self.place_turns_deg!r}")
         object.__setattr__(self, "place_turns_deg", turns)
+        slides = tuple(float(d) for d in self.place_slides_m)
+        if not all(np.isfinite(d) and 0 < abs(d) <= 0.1 for d in slides):
+            raise ValueError(f"SupervisorConfig.place_slides_m must hold non-zero slides in [-0.1, 0.1] m, "
+                             f"got {self.place_slides_m!r}")
+        object.__setattr__(self, "place_slides_m", slides)
 
 
 @dataclass(frozen=True)
@@ -616,6 +627,7 @@ class Supervisor(LeafSystem):
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
                            place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn,
+                           place_slide_m=plan.info.get("slide_m"),
                            place_held_inside=plan.info.get("held_inside"), place_on_peg=plan.info.get("on_peg"))
             return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
@@ -742,25 +754,27 @@ class Supervisor(LeafSystem):
                 return None, True
         # along the peg towards its root (downwards: pegs rise towards the tip)
         along = None if axis is None else (axis.direction if axis.direction[2] <= 0 else -axis.direction)
-        for turn, X_t, h in self._release_poses(X, hint, axis, along, turnable):
-            if turn and not at_pose:
+        for turn, slide, X_t, h in self._release_poses(X, hint, axis, along, turnable):
+            moved = bool(turn or slide)
+            if moved and not at_pose:
                 break  # it failed on the way there, which turning the release does not change
             if exact:
                 approaches = [h]
-            elif along is not None and (turn or cfg.place_along_peg):
+            elif along is not None and (moved or cfg.place_along_peg):
                 others = [d for d in self._approaches(X_t, s, h) if float(d @ along) < _SAME_DIRECTION_COS]
                 # a turned release: the peg's direction and the best other; as proposed: the peg's,
                 # then every direction it would have had without it
-                approaches = [along] + (others[: cfg.num_approaches - 1] if turn else others)
+                approaches = [along] + (others[: cfg.num_approaches - 1] if moved else others)
             else:
                 approaches = self._approaches(X_t, s, h)
             for u in approaches:
                 out, fresh = search.plan(X_t, u, limit)
                 if isinstance(out, Plan):
                     out.info["on_peg"] = along is not None
+                    out.info["slide_m"] = slide
                     return (out, np.asarray(u), turn), aside
                 aside |= out.where == _SET_ASIDE
-                if not turn and fresh:  # the turns' own failures are not reported one by one
+                if not moved and fresh:  # the turns' own failures are not reported one by one
                     rejections.append(dataclasses.replace(out, index=i))
                 if place_pose_rejection(out):  # no other direction can help this pose
                     at_pose = True  # read only before the first turn, i.e. for the candidate itself
@@ -768,16 +782,22 @@ class Supervisor(LeafSystem):
         return None, aside
 
     def _release_poses(self, X_WG: np.ndarray, hint: np.ndarray | None, axis, along: np.ndarray | None,
-                       turnable: bool) -> list[tuple[float, np.ndarray, np.ndarray | None]]:
-        """``(turn [degrees], pose, approach hint)``: the candidate itself with ``hint``, then, when
-        ``turnable`` and the held object meets a peg there (``axis``), its turns about the peg, each
-        with the peg's own direction ``along`` as the hint. At a turned release the demonstration's
-        direction, turned with it, no longer lies along the peg (87 degrees off it at the first
-        release of mug default seed 535, where the peg's axis from the clouds was 5 degrees off)."""
-        poses = [(0.0, X_WG, hint)]
+                       turnable: bool) -> list[tuple[float, float, np.ndarray, np.ndarray | None]]:
+        """``(turn [degrees], slide [m], pose, approach hint)``: the candidate itself with ``hint``,
+        then, when ``turnable`` and the held object meets a peg there (``axis``), its turns about the
+        peg and its slides along it (``place_slides_m``), each with the peg's own direction ``along``
+        as the hint. At a turned release the demonstration's direction, turned with it, no longer
+        lies along the peg (87 degrees off it at the first release of mug default seed 535, where
+        the peg's axis from the clouds was 5 degrees off)."""
+        poses = [(0.0, 0.0, X_WG, hint)]
+        if not turnable or axis is None:
+            return poses
         turns = self.config.place_turns_deg
-        if turnable and turns and axis is not None:
-            poses += [(float(a), X_t, along) for a, X_t in zip(turns, turned(X_WG, axis, turns))]
+        poses += [(float(a), 0.0, X_t, along) for a, X_t in zip(turns, turned(X_WG, axis, turns))]
+        for d in self.config.place_slides_m:
+            X_s = X_WG.copy()
+            X_s[:3, 3] += d * axis.direction
+            poses.append((0.0, float(d), X_s, along))
         return poses
 
     def _unlike_demos(self, proposals: PoseProposals) -> dict[int, Rejection]:

@@ -230,3 +230,34 @@ def test_after_the_peg_direction_every_usual_approach_is_still_tried(stack, monk
     # then every usual one but that within 10 degrees of the peg's, in order
     assert len(approaches) == 3
     np.testing.assert_allclose(np.stack(approaches[1:]), np.stack(usual[:2]), atol=1e-12)
+
+
+def test_a_release_that_fails_at_the_place_pose_is_slid_along_the_peg_after_the_turns(stack, monkeypatch) -> None:
+    """With ``place_slides_m``, after every turn failed: slid 1 cm each way, then 2 cm (accepted)."""
+    X0 = _release()
+    moves = []
+
+    def plan_place(X_WG, q_current, **kw):
+        turned_by = float(np.degrees(np.arccos(np.clip((np.trace(X_WG[:3, :3] @ X0[:3, :3].T) - 1) / 2, -1, 1))))
+        shift = X_WG[:3, 3] - X0[:3, 3]
+        along = float(shift @ PEG_DIR) if turned_by < 1e-6 else 0.0
+        moves.append((round(turned_by), round(100 * along, 1)))
+        if turned_by < 1e-6 and abs(np.linalg.norm(shift) - 0.02) < 1e-9:
+            # along the peg's axis as found in the clouds (within a few degrees of the true one)
+            assert abs(along) > 0.0195 and np.linalg.norm(shift - along * PEG_DIR) < 0.002
+            return Plan("place", (), (), (), 1.0)
+        return Rejection(RejectReason.UNREACHABLE, "place", "no IK solution for the gripper pose")
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(
+        stack.supervisor.config, place_slides_m=(0.01, -0.01, 0.02, -0.02)))
+    proposals = PoseProposals(X0[None], np.array([1.0]), "place", {})
+    plan, index, _, rejections, turn = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert isinstance(plan, Plan) and index == 0 and turn == 0.0
+    assert abs(plan.info["slide_m"]) == pytest.approx(0.02)
+    assert [m[0] for m in moves[:7]] == [0, 15, 15, 30, 30, 45, 45]  # the candidate, then its turns
+    assert [abs(m[1]) for m in moves[7:]] == [1.0, 1.0, 2.0] and moves[7][1] == -moves[8][1]
+    assert [r.index for r in rejections] == [0]
+    with pytest.raises(ValueError, match="place_slides_m"):
+        SupervisorConfig(place_slides_m=(0.0,))
+    assert SupervisorConfig().place_slides_m == ()
