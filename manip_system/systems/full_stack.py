@@ -134,15 +134,21 @@ MUG_PLACE_DOWN_CONE_DEG = 60.0
 #: 714 at 0.33).
 MUG_PLACE_MIN_BODY_RADII = 0.5
 
+#: Slides of a mug release along its peg [m] tried after its turns (``SupervisorConfig.place_slides_m``):
+#: on mug default (seeds 500-549) they placed 516, whose releases all had the fingers 2-19 mm
+#: into the hanger, with its first candidate slid 2 cm, and changed no other episode.
+MUG_PLACE_SLIDES_M = (0.01, -0.01, 0.02, -0.02)
+
 
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
-    for the mug the threading test on the way into a release (``place_max_inside``) and releases
-    from above first (``place_down_cone_deg``), for the bottle the release seated on the tray's floor
-    (``place_seat``)."""
+    for the mug the threading test on the way into a release (``place_max_inside``), releases
+    from above first (``place_down_cone_deg``), releases that would run the peg through the body set
+    aside (``place_min_body_radii``) and slides along the peg after the turns (``place_slides_m``),
+    for the bottle the release seated on the tray's floor (``place_seat``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,
-                                place_min_body_radii=MUG_PLACE_MIN_BODY_RADII)
+                                place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M)
     return SupervisorConfig(place_seat=True)
 
 
@@ -334,8 +340,8 @@ def _place_check(stack: FullStack, obj: str, target: str) -> success.Check:
 
 def _released_candidate(status: SupervisorState) -> np.ndarray | None:
     """The place candidate released, as proposed and seated (``SupervisorConfig.place_seat``) but
-    before a turn about the peg or the planner's 180-degree flip of G; None when no place plan
-    was executed."""
+    before a turn about the peg, a slide along it or the planner's 180-degree flip of G; None when
+    no place plan was executed."""
     i = status.info.get("place_index")
     if i is None or status.proposals is None or status.proposals.stage != "place":
         return None

@@ -67,10 +67,12 @@ def test_line_distance_and_the_peg_in_body_radii() -> None:
     assert peg_through_body(body, X, hole, np.array([1.0, 0, 0])) == pytest.approx(1.6, abs=0.1)
 
 
-def test_the_body_test_is_set_for_the_mug_only_and_checked() -> None:
+def test_the_body_test_and_the_slides_are_set_for_the_mug_only_and_checked() -> None:
     assert SupervisorConfig().place_min_body_radii is None
     assert default_supervisor_config("mug_on_hanger").place_min_body_radii == 0.5
     assert default_supervisor_config("bottle_on_tray").place_min_body_radii is None
+    assert default_supervisor_config("mug_on_hanger").place_slides_m == (0.01, -0.01, 0.02, -0.02)
+    assert default_supervisor_config("bottle_on_tray").place_slides_m == ()
     with pytest.raises(ValueError, match="place_min_body_radii"):
         SupervisorConfig(place_min_body_radii=0.0)
 
