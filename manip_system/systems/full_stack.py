@@ -128,8 +128,9 @@ MUG_PLACE_DOWN_CONE_DEG = 60.0
 
 #: A mug release at which the peg's axis passes fewer than this many body radii from the mug's axis
 #: is set aside (``SupervisorConfig.place_min_body_radii``). At the executed releases of three
-#: learned mug default episodes that missed the peg (510, 527, 546 at b19dfd2) the peg ran 0.2-0.4
-#: radii from it as found from the clouds (0.1-0.6 by ground truth); of 16 unseen-instance ones
+#: learned mug default episodes that missed the peg at b19dfd2, the peg ran 0.36 (527) and 0.23
+#: (546) radii from it as found from the clouds (0.38 and 0.08 by ground truth; 510's met no peg in
+#: the clouds, 0.61 by ground truth); of 16 unseen-instance ones
 #: (700-715), only 2 lay under 0.5 (placed: 700 at 0.39, whose every candidate lay under it; not:
 #: 714 at 0.33).
 MUG_PLACE_MIN_BODY_RADII = 0.5

@@ -45,7 +45,7 @@ from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
-from manip_system.systems.held_body import fit_body, peg_through_body
+from manip_system.systems.held_body import Body, fit_body, peg_through_body
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
@@ -733,7 +733,7 @@ class Supervisor(LeafSystem):
 
     def _plan_candidate(self, search: _PlaceSearch, i: int, X: np.ndarray, hint: np.ndarray | None, exact: bool,
                         held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list,
-                        body=None):
+                        body: Body | None = None):
         """Search one place candidate (approaches, then turns): ``((plan, approach_W, turn) or None,
         whether it was set aside: a (pose, approach) for more than ``limit`` points inside a fixture,
         or, with the held object's ``body`` (:func:`.held_body.fit_body`), the peg through it)``.
@@ -742,7 +742,7 @@ class Supervisor(LeafSystem):
         at_pose = aside = False  # at_pose: the candidate as proposed failed at the place pose itself
         turnable = not exact and i < cfg.place_turn_candidates
         axis = None
-        if not exact and len(held) and (cfg.place_along_peg or (turnable and cfg.place_turns_deg)):
+        if not exact and len(held) and (cfg.place_along_peg or (turnable and (cfg.place_turns_deg or cfg.place_slides_m))):
             axis = peg_axis(X, held, s.scene.xyz)
         if body is not None and axis is not None:
             radii = peg_through_body(body, X, axis.point, axis.direction)

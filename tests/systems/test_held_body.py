@@ -3,16 +3,21 @@ release that would run the peg through it."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from _stubs import idle_mug_stack
 
 from manip_system.core.types import PointCloud, PoseProposals
-from manip_system.planning.plans import Rejection
+from manip_system.planning.plans import Plan, Rejection
 from manip_system.systems import SupervisorConfig
+from manip_system.systems import supervisor as sup_mod
 from manip_system.systems.full_stack import default_supervisor_config
 from manip_system.systems.held_body import fit_body, line_distance, peg_through_body
+from manip_system.systems.release_seat import beyond_fingers
 from manip_system.systems.release_turns import Axis, rotation_about
+from manip_system.systems.supervisor import SupervisorState
 
 RNG = np.random.default_rng(5)
 RADIUS = 0.04
@@ -86,13 +91,6 @@ def test_a_release_with_the_peg_through_the_body_is_planned_last(stack, monkeypa
     """A peg along x_W: the first candidate holds the mug with its axis crossing the peg's, the
     second 1.6 body radii beside it (the handle's hole). The second is planned first; alone, the
     first is still planned, after the set-aside search."""
-    import dataclasses
-
-    from manip_system.planning.plans import Plan
-    from manip_system.systems import supervisor as sup_mod
-    from manip_system.systems.release_seat import beyond_fingers
-    from manip_system.systems.supervisor import SupervisorState
-
     held_G, _, _ = _mug_G(0.0, True)
     body = fit_body(beyond_fingers(held_G, margin=0.02))
     peg_point, peg_dir = np.array([0.5, -0.2, 0.35]), np.array([1.0, 0.0, 0.0])
