@@ -141,6 +141,13 @@ MUG_PLACE_MIN_BODY_RADII = 0.5
 MUG_PLACE_SLIDES_M = (0.01, -0.01, 0.02, -0.02)
 
 
+#: Thread each mug release on the peg by the handle's hole fitted to the grasp cloud
+#: (``SupervisorConfig.place_thread_hole``). On 16 captured unseen-instance place observations
+#: (700-715) the fitted hole lay a median 4 mm from the true one (axis 3 degrees); the peg's true
+#: axis passed through the hole at 8 of the 42 top-three releases as proposed, at 40 threaded.
+MUG_PLACE_THREAD_HOLE = True
+
+
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
     for the mug the threading test on the way into a release (``place_max_inside``), releases
@@ -149,7 +156,8 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     for the bottle the release seated on the tray's floor (``place_seat``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,
-                                place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M)
+                                place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M,
+                                place_thread_hole=MUG_PLACE_THREAD_HOLE)
     return SupervisorConfig(place_seat=True)
 
 

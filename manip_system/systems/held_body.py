@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from manip_system.systems.release_turns import rotated_about_point, rotation_about
+
 
 @dataclass(frozen=True)
 class Body:
@@ -78,7 +80,8 @@ def fit_body(
     q = p - centre
     dirs = _cone(num_directions, np.radians(cone_deg))
     _, _, res, _, _ = _circles(q, dirs)
-    c, R, res, e1, e2 = _circles(q, dirs, (res < 3 * tolerance).astype(float))  # refit on the inliers
+    for band in (3.0, 2.0, 1.5, 1.5):  # refits on the inliers: a handle's points pull the first fit out
+        c, R, res, e1, e2 = _circles(q, dirs, (res < band * tolerance).astype(float))
     lo, hi = radius_range
     score = np.where((R > lo) & (R < hi), np.mean(res < tolerance, axis=1), -1.0)
     j = int(np.argmax(score))
@@ -103,3 +106,76 @@ def peg_through_body(body: Body, X_WG: np.ndarray, peg_point_W: np.ndarray, peg_
     X = np.asarray(X_WG, dtype=np.float64)
     q, v = X[:3, :3] @ body.point + X[:3, 3], X[:3, :3] @ body.direction
     return line_distance(np.asarray(peg_point_W, float), np.asarray(peg_direction_W, float), q, v) / body.radius
+
+
+@dataclass(frozen=True)
+class Hole:
+    """A handle's hole in G: its ``centre`` [3] [m], unit ``axis`` [3] (the way a peg passes through
+    it, sign arbitrary), from ``num_points`` handle points."""
+
+    centre: np.ndarray
+    axis: np.ndarray
+    num_points: int
+
+
+def fit_hole(
+    grasp_xyz_G: np.ndarray,
+    body: Body,
+    *,
+    bar_radius: float = 0.005,
+    above: float = -0.015,
+    fingers: float = 0.035,
+    gap: float = 0.006,
+    reach: float = 0.07,
+    min_points: int = 8,
+) -> Hole | None:
+    """The hole between the held mug's ``body`` and its handle, from the inspected grasp cloud
+    ``grasp_xyz_G [N, 3]`` (gripper and mug, in G); None with fewer than ``min_points`` handle points.
+
+    The handle's points are those ``gap`` to ``reach`` [m] outside the body's surface, below the rim
+    (z_G above ``above``) and off the fingers (farther than ``fingers`` from z_G where z_G <
+    0.02). Their mean direction out from the body's axis spans the handle's plane with it; the hole
+    lies in that plane halfway between the body's surface and the bar's inner edge (the outermost
+    handle points less the bar's diameter, ``bar_radius`` being the middle of the demonstrations'
+    range), at the middle of the handle's height, its axis normal to the plane.
+    """
+    xyz = np.asarray(grasp_xyz_G, dtype=np.float64).reshape(-1, 3)
+    u = body.direction
+    d = xyz - body.point
+    along = d @ u
+    radial = d - along[:, None] * u
+    r = np.linalg.norm(radial, axis=1)
+    on_fingers = (np.linalg.norm(xyz[:, :2], axis=1) < fingers) & (xyz[:, 2] < 0.02)
+    handle = (r > body.radius + gap) & (r < body.radius + reach) & (xyz[:, 2] > above) & ~on_fingers
+    if np.count_nonzero(handle) < min_points:
+        return None
+    out = radial[handle].mean(axis=0)
+    out -= (out @ u) * u
+    if np.linalg.norm(out) < 1e-9:
+        return None
+    out /= np.linalg.norm(out)
+    x, z = radial[handle] @ out, along[handle]
+    near = x > 0.5 * x.max()  # the handle's own side of the body
+    if np.count_nonzero(near) < min_points:
+        return None
+    x, z = x[near], z[near]
+    lo, hi = np.percentile(z, [2.0, 98.0])
+    centre = body.point + 0.5 * (lo + hi) * u + 0.5 * (body.radius + np.percentile(x, 98.0) - 2 * bar_radius) * out
+    return Hole(centre, np.cross(u, out), int(np.count_nonzero(near)))
+
+
+def threaded(X_WG: np.ndarray, hole: Hole, peg_point_W: np.ndarray, peg_direction_W: np.ndarray) -> np.ndarray:
+    """``[4, 4]``: the release ``X_WG`` moved so that the ``hole`` lies on the peg's axis: turned
+    about the hole's centre by the least rotation that lays the hole's axis along the peg, then
+    shifted across the peg (not along it) onto its axis."""
+    X = np.asarray(X_WG, dtype=np.float64)
+    u = np.asarray(peg_direction_W, dtype=np.float64) / np.linalg.norm(peg_direction_W)
+    p = np.asarray(peg_point_W, dtype=np.float64)
+    c, n = X[:3, :3] @ hole.centre + X[:3, 3], X[:3, :3] @ hole.axis
+    t = u if n @ u >= 0 else -u
+    w = np.cross(n, t)
+    out = X.copy()
+    if np.linalg.norm(w) > 1e-9:
+        out = rotated_about_point(X, rotation_about(w, float(np.arctan2(np.linalg.norm(w), n @ t))), c)
+    out[:3, 3] += p + ((c - p) @ u) * u - c
+    return out

@@ -45,7 +45,7 @@ from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
-from manip_system.systems.held_body import Body, fit_body, peg_through_body
+from manip_system.systems.held_body import Body, Hole, fit_body, fit_hole, peg_through_body, threaded
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
@@ -136,6 +136,11 @@ class SupervisorConfig:
             through the body, not the handle: it is set aside, and planned, in order, only when no
             other has a plan. None (the default) skips the test; ``default_supervisor_config`` sets
             it for the mug.
+        place_thread_hole: move each place candidate at which the held object meets a peg (found
+            as for the turns) so that the held mug's handle hole, fitted to the inspected grasp
+            cloud (:func:`.held_body.fit_hole`), lies on the peg's axis, its axis along the peg
+            (:func:`.held_body.threaded`), before planning it; off by default,
+            ``default_supervisor_config`` sets it for the mug.
         place_seat: seat each place candidate on the support under the held object
             (:mod:`.release_seat`: its axis along the support's normal, its base ``place_seat_clearance``
             above it) before planning; one with no support found is planned as proposed. Off by
@@ -180,6 +185,7 @@ class SupervisorConfig:
     place_along_peg: bool = True
     place_max_inside: int | None = None
     place_min_body_radii: float | None = None
+    place_thread_hole: bool = False
     place_seat: bool = False
     place_seat_clearance: float = 0.005
     place_down_cone_deg: float | None = None
@@ -627,7 +633,7 @@ class Supervisor(LeafSystem):
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
                            place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn,
-                           place_slide_m=plan.info.get("slide_m"),
+                           place_slide_m=plan.info.get("slide_m"), place_thread_m=plan.info.get("thread_m"),
                            place_held_inside=plan.info.get("held_inside"), place_on_peg=plan.info.get("on_peg"))
             return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
@@ -700,9 +706,13 @@ class Supervisor(LeafSystem):
         unlike = self._unlike_demos(proposals)
         limit = cfg.place_max_inside  # no grasp cloud: nothing is counted, nothing set aside
         search = _PlaceSearch(planner, q_cmd, held, cloud, s.grasp.xyz if s.grasp is not None else None)
-        body = None
-        if cfg.place_min_body_radii is not None and s.grasp is not None:
+        body = hole = None
+        if (cfg.place_min_body_radii is not None or cfg.place_thread_hole) and s.grasp is not None:
             body = fit_body(beyond_fingers(s.grasp.xyz, margin=_BODY_MARGIN))
+        if cfg.place_thread_hole and body is not None:
+            hole = fit_hole(s.grasp.xyz, body)
+        if cfg.place_min_body_radii is None:
+            body = None
         rejections, tried, set_aside = [], False, []
         # releases from above first (``place_down_cone_deg``), each group in rank order
         above = proposals.info.get("from_above")
@@ -718,7 +728,8 @@ class Supervisor(LeafSystem):
                 break
             tried = True
             h = None if hint is None else hint[i]
-            found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections, body)
+            found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections, body,
+                                                hole)
             if found is not None:
                 return found[0], i, found[1], rejections, found[2]
             if aside:
@@ -726,24 +737,33 @@ class Supervisor(LeafSystem):
         for i, X, h in set_aside:
             if planner.budget_spent(t0):
                 break
-            found, _ = self._plan_candidate(search, i, X, h, exact is not None, held, s, None, rejections)
+            found, _ = self._plan_candidate(search, i, X, h, exact is not None, held, s, None, rejections,
+                                            hole=hole)
             if found is not None:
                 return found[0], i, found[1], rejections, found[2]
         return None, -1, np.zeros(3), rejections, 0.0
 
     def _plan_candidate(self, search: _PlaceSearch, i: int, X: np.ndarray, hint: np.ndarray | None, exact: bool,
                         held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list,
-                        body: Body | None = None):
+                        body: Body | None = None, hole: Hole | None = None):
         """Search one place candidate (approaches, then turns): ``((plan, approach_W, turn) or None,
         whether it was set aside: a (pose, approach) for more than ``limit`` points inside a fixture,
         or, with the held object's ``body`` (:func:`.held_body.fit_body`), the peg through it)``.
-        Rejections of the candidate as proposed are appended to ``rejections``."""
+        With the handle's ``hole`` (:func:`.held_body.fit_hole`) and a peg met, the candidate is
+        first threaded on the peg (:func:`.held_body.threaded`). Rejections of the candidate as
+        proposed are appended to ``rejections``."""
         cfg = self.config
         at_pose = aside = False  # at_pose: the candidate as proposed failed at the place pose itself
         turnable = not exact and i < cfg.place_turn_candidates
         axis = None
-        if not exact and len(held) and (cfg.place_along_peg or (turnable and (cfg.place_turns_deg or cfg.place_slides_m))):
+        if not exact and len(held) and (cfg.place_along_peg or hole is not None
+                                        or (turnable and (cfg.place_turns_deg or cfg.place_slides_m))):
             axis = peg_axis(X, held, s.scene.xyz)
+        thread_m = 0.0
+        if hole is not None and axis is not None:
+            X_thr = threaded(X, hole, axis.point, axis.direction)
+            thread_m = float(np.linalg.norm(X_thr[:3, 3] - X[:3, 3]))
+            X = X_thr
         if body is not None and axis is not None:
             radii = peg_through_body(body, X, axis.point, axis.direction)
             if radii < cfg.place_min_body_radii:
@@ -772,6 +792,7 @@ class Supervisor(LeafSystem):
                 if isinstance(out, Plan):
                     out.info["on_peg"] = along is not None
                     out.info["slide_m"] = slide
+                    out.info["thread_m"] = thread_m
                     return (out, np.asarray(u), turn), aside
                 aside |= out.where == _SET_ASIDE
                 if not moved and fresh:  # the turns' own failures are not reported one by one

@@ -14,7 +14,8 @@ from manip_system.planning.plans import Plan, Rejection
 from manip_system.systems import SupervisorConfig
 from manip_system.systems import supervisor as sup_mod
 from manip_system.systems.full_stack import default_supervisor_config
-from manip_system.systems.held_body import fit_body, line_distance, peg_through_body
+from manip_system.sim.objects import Mug
+from manip_system.systems.held_body import Hole, fit_body, fit_hole, line_distance, peg_through_body, threaded
 from manip_system.systems.release_seat import beyond_fingers
 from manip_system.systems.release_turns import Axis, rotation_about
 from manip_system.systems.supervisor import SupervisorState
@@ -110,7 +111,8 @@ def test_a_release_with_the_peg_through_the_body_is_planned_last(stack, monkeypa
 
     monkeypatch.setattr(stack.planner, "plan_place", plan_place)
     monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(
-        stack.supervisor.config, place_max_inside=None, place_min_body_radii=0.5, place_down_cone_deg=None))
+        stack.supervisor.config, place_max_inside=None, place_min_body_radii=0.5, place_down_cone_deg=None,
+        place_thread_hole=False))
     pick = Plan("pick", (), (), (), 0.0, held_object_xyz_G=held_G)
     scene = RNG.uniform((0.3, -0.4, 0.0), (0.6, -0.1, 0.01), (200, 3))
     s = SupervisorState(pick_plan=pick, scene=PointCloud(scene, np.full_like(scene, 0.5), frame="W"),
@@ -128,3 +130,81 @@ def test_a_release_with_the_peg_through_the_body_is_planned_last(stack, monkeypa
     planned.clear()
     plan, index, _, _, _ = stack.supervisor._plan_place(context, s, PoseProposals(X[:1], np.ones(1), "place", {}))
     assert isinstance(plan, Plan) and index == 0 and planned == [pytest.approx(X[0, 1, 3], abs=1e-4)]
+
+
+def _mug_cloud_G(mug: Mug, phi: float, view_O: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A grasp cloud in G of ``mug`` held by the rim grasp at azimuth ``phi``, tilted 6 degrees in
+    the fingers: the body's side and the handle's tube where they face one of two cameras, along
+    ``view_O`` (in O) and 90 degrees from it about z_O, 0.7 mm of noise, and the fingers' and
+    palm's points. Returns (points, X_GH)."""
+    z = rng.uniform(0.0, mug.height, 3000)
+    a = rng.uniform(0.0, 2 * np.pi, 3000)
+    n_side = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
+    side = mug.radius * n_side + np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
+    line = mug.handle_centreline()
+    k = rng.integers(0, len(line) - 1, 450)  # points in proportion to the areas
+    t = rng.uniform(0.0, 1.0, 450)[:, None]
+    c = line[k] * (1 - t) + line[k + 1] * t
+    tangent = line[k + 1] - line[k]
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    n_bar = np.cross(tangent, rng.normal(size=(450, 3)))
+    n_bar /= np.linalg.norm(n_bar, axis=1, keepdims=True)
+    bar = c + mug.handle_bar * n_bar
+    pts = np.concatenate([side, bar])
+    normals = np.concatenate([n_side, n_bar])
+    view_2 = np.array([-view_O[1], view_O[0], view_O[2]])
+    seen = ((normals @ view_O > 0.1) | (normals @ view_2 > 0.1)) & ~((np.linalg.norm(pts[:, :2], axis=1) < mug.radius - 1e-6) & (pts[:, 2] > 0))
+    X_OG = mug.rim_grasp(phi)
+    tilt = np.eye(4)
+    tilt[:3, :3] = rotation_about(np.array([0.0, 1.0, 0.0]), np.radians(6.0))
+    X_GO = tilt @ np.linalg.inv(X_OG)
+    obj = pts[seen] @ X_GO[:3, :3].T + X_GO[:3, 3]
+    fingers = rng.uniform((-0.03, -0.01, -0.05), (0.03, 0.01, 0.014), (300, 3))
+    palm = rng.uniform((-0.07, -0.02, -0.09), (0.07, 0.02, -0.05), (300, 3))
+    cloud = np.concatenate([obj + rng.normal(0.0, 0.0007, obj.shape), fingers, palm])
+    return cloud, X_GO @ mug.X_OH
+
+
+@pytest.mark.parametrize("split,seed,phi,view_deg", [("seen", 0, np.pi, 90.0), ("unseen", 1, 2.5, 60.0),
+                                                     ("unseen", 2, 3.6, 120.0), ("unseen", 3, np.pi, 45.0)])
+def test_the_handle_hole_is_found_in_the_grasp_cloud(split, seed, phi, view_deg) -> None:
+    """Seen and unseen mugs, seen from one side (``view_deg`` from the handle's direction, in the
+    mug's horizontal plane): the hole's centre within 6 mm, its axis within 6 degrees."""
+    rng = np.random.default_rng(seed)
+    mug = Mug.sample(rng, split)
+    view = np.array([np.cos(np.radians(view_deg)), np.sin(np.radians(view_deg)), 0.2])
+    cloud, X_GH = _mug_cloud_G(mug, phi, view / np.linalg.norm(view), rng)
+    body = fit_body(beyond_fingers(cloud, margin=0.02))
+    assert body is not None
+    hole = fit_hole(cloud, body)
+    assert hole is not None and hole.num_points >= 8
+    assert np.linalg.norm(hole.centre - X_GH[:3, 3]) < 0.006, hole.centre - X_GH[:3, 3]
+    angle = np.degrees(np.arccos(min(1.0, abs(float(hole.axis @ X_GH[:3, 2])))))
+    assert angle < 6.0, angle
+
+
+def test_no_hole_without_handle_points() -> None:
+    pts, _, _ = _mug_G(0.0, False)
+    body_only = pts[:700]  # the side, no bar
+    body = fit_body(body_only)
+    assert fit_hole(body_only, body) is None
+
+
+def test_a_threaded_release_puts_the_hole_on_the_peg_by_the_least_motion() -> None:
+    hole = Hole(np.array([0.01, 0.06, 0.05]), np.array([0.0, 0.0, 1.0]), 40)
+    X = np.eye(4)
+    X[:3, :3] = rotation_about(np.array([0.3, -0.5, 0.8]), 2.0)
+    X[:3, 3] = (0.4, -0.1, 0.3)
+    c, n = X[:3, :3] @ hole.centre + X[:3, 3], X[:3, :3] @ hole.axis
+    tilt = rotation_about(np.cross(n, [1.0, 0.0, 0.0]), np.radians(12.0))
+    u = tilt @ n  # a peg 12 degrees off the hole's axis, 8 mm beside its centre
+    p = c + 0.008 * np.cross(u, [0.0, 0.0, 1.0]) / np.linalg.norm(np.cross(u, [0.0, 0.0, 1.0])) - 0.3 * u
+    for direction in (u, -u):  # the peg's sign does not matter
+        out = threaded(X, hole, p, direction)
+        c2, n2 = out[:3, :3] @ hole.centre + out[:3, 3], out[:3, :3] @ hole.axis
+        assert line_distance(p, u, c2, n2) < 1e-9 and np.linalg.norm(np.cross(c2 - p, u)) < 1e-9
+        assert abs(float(n2 @ u)) == pytest.approx(1.0, abs=1e-12)
+        assert float((c2 - c) @ u) == pytest.approx(0.0, abs=1e-12)  # not moved along the peg
+        turn = np.degrees(np.arccos((np.trace(out[:3, :3] @ X[:3, :3].T) - 1) / 2))
+        assert turn == pytest.approx(12.0, abs=1e-6)
+        np.testing.assert_allclose(out[:3, :3] @ out[:3, :3].T, np.eye(3), atol=1e-12)
