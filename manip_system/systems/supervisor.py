@@ -45,7 +45,14 @@ from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.tasks import inspection_pose
 from manip_system.systems.approach import directions_around, rank_approaches
-from manip_system.systems.held_body import Body, Hole, fit_body, fit_hole, peg_through_body, threaded
+from manip_system.systems.held_body import (
+    Body,
+    Hole,
+    fit_body,
+    fit_hole,
+    peg_through_body,
+    threaded,
+)
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over

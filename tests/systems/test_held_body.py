@@ -11,11 +11,18 @@ from _stubs import idle_mug_stack
 
 from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.plans import Plan, Rejection
+from manip_system.sim.objects import Mug
 from manip_system.systems import SupervisorConfig
 from manip_system.systems import supervisor as sup_mod
 from manip_system.systems.full_stack import default_supervisor_config
-from manip_system.sim.objects import Mug
-from manip_system.systems.held_body import Hole, fit_body, fit_hole, line_distance, peg_through_body, threaded
+from manip_system.systems.held_body import (
+    Hole,
+    fit_body,
+    fit_hole,
+    line_distance,
+    peg_through_body,
+    threaded,
+)
 from manip_system.systems.release_seat import beyond_fingers
 from manip_system.systems.release_turns import Axis, rotation_about
 from manip_system.systems.supervisor import SupervisorState
