@@ -87,6 +87,29 @@ def peg_axis(
     return Axis(centre, u, len(pts))
 
 
+def line_near(
+    point_W: np.ndarray,
+    scene_xyz_W: np.ndarray,
+    *,
+    radius: float = 0.03,
+    min_points: int = 15,
+    min_elongation: float = 4.0,
+) -> Axis | None:
+    """The line along which the scene points within ``radius`` [m] of ``point_W`` lie (their
+    centroid and principal direction: a peg beside a handle's hole), or None with fewer than
+    ``min_points`` of them or a spread whose largest variance is under ``min_elongation`` times the
+    next. Unlike :func:`peg_axis`, it does not ask the held object to touch or surround the line."""
+    scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
+    pts = scene[np.linalg.norm(scene - np.asarray(point_W, dtype=np.float64), axis=1) < radius]
+    if len(pts) < max(min_points, 3):
+        return None
+    centre = pts.mean(axis=0)
+    var, vec = np.linalg.eigh(np.cov((pts - centre).T))
+    if var[-1] < min_elongation * max(var[-2], 1e-12):
+        return None
+    return Axis(centre, vec[:, -1] / np.linalg.norm(vec[:, -1]), len(pts))
+
+
 def rotation_about(direction: np.ndarray, angle: float) -> np.ndarray:
     """``[3, 3]`` rotation by ``angle`` [rad] about the unit ``direction`` (Rodrigues)."""
     u = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)

@@ -56,7 +56,7 @@ from manip_system.systems.held_body import (
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
-from manip_system.systems.release_turns import peg_axis, turned
+from manip_system.systems.release_turns import line_near, peg_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
 TIMING_KEYS = ("perception", "proposal", "planning", "execution")
@@ -298,6 +298,9 @@ def _describe(rejections: tuple[Rejection, ...], n: int = 3) -> str:
 _SET_ASIDE = "placing_motion"
 #: Approach directions closer than 10 degrees count as the same one.
 _SAME_DIRECTION_COS = float(np.cos(np.radians(10.0)))
+#: A release is threaded on a peg only when the hole's axis lies within 45 degrees of it (the place
+#: model's releases are a median 16-18 degrees off a valid one on unseen mugs).
+_THREAD_MIN_COS = float(np.cos(np.radians(45.0)))
 #: The held mug's body is fitted to the inspected grasp cloud this far beyond the finger pads along
 #: +z_G [m] (nearer, the fingers' own points).
 _BODY_MARGIN = 0.02
@@ -767,10 +770,12 @@ class Supervisor(LeafSystem):
                                         or (turnable and (cfg.place_turns_deg or cfg.place_slides_m))):
             axis = peg_axis(X, held, s.scene.xyz)
         thread_m = 0.0
-        if hole is not None and axis is not None:
-            X_thr = threaded(X, hole, axis.point, axis.direction)
-            thread_m = float(np.linalg.norm(X_thr[:3, 3] - X[:3, 3]))
-            X = X_thr
+        if hole is not None and not exact:
+            peg = axis if axis is not None else line_near(X[:3, :3] @ hole.centre + X[:3, 3], s.scene.xyz)
+            if peg is not None and abs(float(X[:3, :3] @ hole.axis @ peg.direction)) >= _THREAD_MIN_COS:
+                X_thr = threaded(X, hole, peg.point, peg.direction)
+                thread_m = float(np.linalg.norm(X_thr[:3, 3] - X[:3, 3]))
+                X, axis = X_thr, peg
         if body is not None and axis is not None:
             radii = peg_through_body(body, X, axis.point, axis.direction)
             if radii < cfg.place_min_body_radii:
