@@ -774,7 +774,7 @@ class Supervisor(LeafSystem):
             peg = axis if axis is not None else line_near(X[:3, :3] @ hole.centre + X[:3, 3], s.scene.xyz)
             if peg is not None and abs(float(X[:3, :3] @ hole.axis @ peg.direction)) >= _THREAD_MIN_COS:
                 X_thr = threaded(X, hole, peg.point, peg.direction)
-                thread_m = float(np.linalg.norm(X_thr[:3, 3] - X[:3, 3]))
+                thread_m = float(np.linalg.norm((X_thr[:3, :3] - X[:3, :3]) @ hole.centre + X_thr[:3, 3] - X[:3, 3]))
                 X, axis = X_thr, peg
         if body is not None and axis is not None:
             radii = peg_through_body(body, X, axis.point, axis.direction)

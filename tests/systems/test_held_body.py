@@ -215,3 +215,66 @@ def test_a_threaded_release_puts_the_hole_on_the_peg_by_the_least_motion() -> No
         turn = np.degrees(np.arccos((np.trace(out[:3, :3] @ X[:3, :3].T) - 1) / 2))
         assert turn == pytest.approx(12.0, abs=1e-6)
         np.testing.assert_allclose(out[:3, :3] @ out[:3, :3].T, np.eye(3), atol=1e-12)
+
+
+def _hole_pose(X_GH: np.ndarray, c_W: np.ndarray, axis_W: np.ndarray) -> np.ndarray:
+    """A release ``X_WG`` that puts the hole frame H at ``c_W`` with z_H along ``axis_W`` (x_H, the
+    mug's up, as near +z_W as that allows)."""
+    z = axis_W / np.linalg.norm(axis_W)
+    x = np.array([0.0, 0.0, 1.0]) - z[2] * z
+    x /= np.linalg.norm(x)
+    X_WH = np.eye(4)
+    X_WH[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    X_WH[:3, 3] = c_W
+    return X_WH @ np.linalg.inv(X_GH)
+
+
+@pytest.mark.parametrize("thread", [True, False])
+def test_the_supervisor_threads_a_release_on_the_peg_by_the_hole(stack, monkeypatch, thread) -> None:
+    """The peg rises at 20 degrees along x_W; the release puts the mug's true hole 15 mm beside it and
+    its axis 12 degrees off. Threaded, the planned release has the true hole within 4 mm of the
+    peg's axis and its axis within 5 degrees of it; with ``place_thread_hole`` off, the release is
+    planned as proposed. A release with the hole's axis 60 degrees off the peg is not threaded."""
+    rng = np.random.default_rng(11)
+    mug = Mug.sample(rng, "unseen")
+    cloud, X_GH = _mug_cloud_G(mug, np.pi, np.array([0.0, 1.0, 0.2]) / np.hypot(1.0, 0.2), rng)
+    peg_point, peg_dir = np.array([0.5, -0.2, 0.35]), np.array([np.cos(0.35), 0.0, np.sin(0.35)])
+    off = rotation_about(np.array([0.0, 0.0, 1.0]), np.radians(12.0)) @ peg_dir
+    X0 = _hole_pose(X_GH, peg_point + 0.06 * peg_dir + [0.0, 0.015, 0.0], off)
+    monkeypatch.setattr(sup_mod, "peg_axis", lambda X, held, scene, **kw: Axis(peg_point, peg_dir, 40))
+    planned = []
+
+    def plan_place(X_WG, q_current, **kw):
+        planned.append(np.array(X_WG))
+        return Plan("place", (), (), (), 1.0)
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(
+        stack.supervisor.config, place_max_inside=None, place_down_cone_deg=None, place_thread_hole=thread))
+    pick = Plan("pick", (), (), (), 0.0, held_object_xyz_G=beyond_fingers(cloud, margin=0.02))
+    scene = RNG.uniform((0.3, -0.4, 0.0), (0.6, -0.1, 0.01), (200, 3))
+    s = SupervisorState(pick_plan=pick, scene=PointCloud(scene, np.full_like(scene, 0.5), frame="W"),
+                        grasp=PointCloud(cloud, np.full_like(cloud, 0.5), frame="G"))
+    context = stack.supervisor.GetMyContextFromRoot(stack.context)
+    plan, index, _, _, _ = stack.supervisor._plan_place(context, s, PoseProposals(X0[None], np.ones(1), "place", {}))
+    assert isinstance(plan, Plan) and index == 0 and len(planned) == 1
+    X_WH = planned[0] @ X_GH
+    gap = line_distance(peg_point, peg_dir, X_WH[:3, 3], peg_dir)
+    angle = np.degrees(np.arccos(min(1.0, abs(float(X_WH[:3, 2] @ peg_dir)))))
+    if thread:
+        assert gap < 0.004 and angle < 5.0, (gap, angle)
+        assert plan.info["thread_m"] == pytest.approx(0.015, abs=0.006)
+        planned.clear()
+        steep = rotation_about(np.array([0.0, 0.0, 1.0]), np.radians(60.0)) @ peg_dir
+        X1 = _hole_pose(X_GH, peg_point + 0.06 * peg_dir + [0.0, 0.015, 0.0], steep)
+        stack.supervisor._plan_place(context, s, PoseProposals(X1[None], np.ones(1), "place", {}))
+        np.testing.assert_allclose(planned[0], X1, atol=1e-12)
+    else:
+        np.testing.assert_allclose(planned[0], X0, atol=1e-12)
+        assert gap == pytest.approx(0.015, abs=1e-6) and plan.info["thread_m"] == 0.0
+
+
+def test_threading_is_set_for_the_mug_only() -> None:
+    assert SupervisorConfig().place_thread_hole is False
+    assert default_supervisor_config("mug_on_hanger").place_thread_hole is True
+    assert default_supervisor_config("bottle_on_tray").place_thread_hole is False

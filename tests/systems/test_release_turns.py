@@ -13,7 +13,7 @@ from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.plans import Plan, Rejection
 from manip_system.systems import SupervisorConfig
-from manip_system.systems.release_turns import peg_axis, rotation_about, turned
+from manip_system.systems.release_turns import line_near, peg_axis, rotation_about, turned
 from manip_system.systems.supervisor import SupervisorState
 
 RNG = np.random.default_rng(0)
@@ -261,3 +261,19 @@ def test_a_release_that_fails_at_the_place_pose_is_slid_along_the_peg_after_the_
     with pytest.raises(ValueError, match="place_slides_m"):
         SupervisorConfig(place_slides_m=(0.0,))
     assert SupervisorConfig().place_slides_m == ()
+
+
+def test_the_line_beside_a_hole_is_found_without_contact() -> None:
+    """2.2 cm from the peg's axis (a hole that misses it): the peg's line all the same, within 10
+    degrees (at the hole centres of the 108 releases of 16 captured unseen-instance mug episodes
+    where it found one: a median 1.8 degrees, 90th percentile 8.2); none from a patch of floor or
+    from too few points."""
+    beside = PEG_ROOT + 0.08 * PEG_DIR + np.array([0.0, 0.02, -0.01])
+    axis = line_near(beside, _peg_points())
+    assert axis is not None and axis.num_points >= 15
+    assert _line_distance(axis.point) < 0.008
+    assert np.degrees(np.arccos(abs(axis.direction @ PEG_DIR))) < 10.0
+    floor = np.column_stack([RNG.uniform(0.5, 0.7, 2000), RNG.uniform(0.0, 0.2, 2000), np.full(2000, 0.3)])
+    assert line_near(np.array([0.6, 0.1, 0.31]), floor) is None
+    assert line_near(beside, _peg_points()[:10]) is None
+    assert line_near(beside + [0.0, 0.5, 0.0], _peg_points()) is None
