@@ -111,11 +111,12 @@ def peg_through_body(body: Body, X_WG: np.ndarray, peg_point_W: np.ndarray, peg_
 @dataclass(frozen=True)
 class Hole:
     """A handle's hole in G: its ``centre`` [3] [m], unit ``axis`` [3] (the way a peg passes through
-    it, sign arbitrary), from ``num_points`` handle points."""
+    it, sign arbitrary), from ``num_points`` handle points beside the ``body`` it belongs to."""
 
     centre: np.ndarray
     axis: np.ndarray
     num_points: int
+    body: Body
 
 
 def fit_hole(
@@ -161,7 +162,7 @@ def fit_hole(
     x, z = x[near], z[near]
     lo, hi = np.percentile(z, [2.0, 98.0])
     centre = body.point + 0.5 * (lo + hi) * u + 0.5 * (body.radius + np.percentile(x, 98.0) - 2 * bar_radius) * out
-    return Hole(centre, np.cross(u, out), int(np.count_nonzero(near)))
+    return Hole(centre, np.cross(u, out), int(np.count_nonzero(near)), body)
 
 
 def threaded(X_WG: np.ndarray, hole: Hole, peg_point_W: np.ndarray, peg_direction_W: np.ndarray) -> np.ndarray:
@@ -179,3 +180,79 @@ def threaded(X_WG: np.ndarray, hole: Hole, peg_point_W: np.ndarray, peg_directio
         out = rotated_about_point(X, rotation_about(w, float(np.arctan2(np.linalg.norm(w), n @ t))), c)
     out[:3, 3] += p + ((c - p) @ u) * u - c
     return out
+
+
+def hang_slide(
+    X_WG: np.ndarray,
+    hole: Hole,
+    grasp_xyz_G: np.ndarray,
+    peg_point_W: np.ndarray,
+    peg_direction_W: np.ndarray,
+    scene_xyz_W: np.ndarray,
+    *,
+    margin: float = 0.005,
+    peg_radius: float = 0.012,
+    step: float = 0.005,
+    reach: float = 0.06,
+    extra: float = 0.005,
+    tip_margin: float = 0.01,
+    num_swing: int = 7,
+) -> float | None:
+    """How far [m] to slide a release threaded on a peg (``X_WG``, the ``hole`` on the peg's axis)
+    towards the peg's rising end so that the hole's body, hanging from it below the peg, clears the
+    scene (``grasp_xyz_G``: the inspected grasp cloud, which gives the body's length): 0 when it already does, None when no slide within ``reach`` does, or one would take the
+    hole within ``tip_margin`` of the last peg point.
+
+    A mug let go on a peg by its handle swings about the peg until its body lies under it; the body
+    spans one radius either side of the hole along the peg, so swinging from a release too near
+    the peg's root it strikes the post and is pushed off the peg (the demonstrator releases one
+    radius, the post's and 1 cm from the post's axis). The body is the fitted cylinder, as long as
+    the grasp cloud's points on its surface, at ``num_swing`` turns about the peg's axis from the
+    release to where its axis point lies under the hole; it clears the scene when at none of them
+    a scene point farther than ``peg_radius`` from the peg's axis (not the peg's own) lies within
+    ``margin`` of it; a clearing slide is lengthened by ``extra``."""
+    X, body = np.asarray(X_WG, dtype=np.float64), hole.body
+    u = np.asarray(peg_direction_W, dtype=np.float64) / np.linalg.norm(peg_direction_W)
+    tip = u if u[2] >= 0 else -u
+    p = np.asarray(peg_point_W, dtype=np.float64)
+    scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
+    grasp = np.asarray(grasp_xyz_G, dtype=np.float64).reshape(-1, 3)
+    a = (grasp - body.point) @ body.direction
+    on = np.abs(np.linalg.norm(grasp - body.point - np.outer(a, body.direction), axis=1) - body.radius) < 0.004
+    if np.count_nonzero(on) < 10 or len(scene) == 0:
+        return None
+    lo, hi = np.percentile(a[on], [1.0, 99.0])
+    c = X[:3, :3] @ hole.centre + X[:3, 3]
+    v = X[:3, :3] @ body.point + X[:3, 3] - c
+    v_perp = v - (v @ u) * u
+    down = np.array([0.0, 0.0, -1.0]) - (-u[2]) * u
+    if np.linalg.norm(down) < 1e-6 or np.linalg.norm(v_perp) < 1e-6:
+        return None  # a vertical peg, or the body's point on it: no way to hang
+    down /= np.linalg.norm(down)
+    swing = float(np.arctan2(np.cross(v_perp, down) @ u, v_perp @ down))
+    poses = []  # the body's axis point and direction as it swings from the release to hanging
+    for angle in np.linspace(0.0, swing, num_swing):
+        R = rotation_about(u, float(angle))
+        poses.append((c + R @ v, R @ X[:3, :3] @ body.direction))
+    rel = scene - p
+    along = rel @ u
+    off_peg = np.linalg.norm(rel - np.outer(along, u), axis=1) > peg_radius
+    others = scene[off_peg]
+    last = float(np.max((scene[~off_peg] - c) @ tip)) if np.any(~off_peg) else 0.0
+
+    def hits(s: float) -> bool:
+        for b, d in poses:
+            q = others - (b + s * tip)
+            t = q @ d
+            r = np.linalg.norm(q - np.outer(t, d), axis=1)
+            if np.any((r < body.radius + margin) & (t > lo - margin) & (t < hi + margin)):
+                return True
+        return False
+
+    if not hits(0.0):
+        return 0.0
+    for s in np.arange(step, reach + 1e-9, step):
+        if not hits(s):
+            s = float(s + extra)
+            return s if s <= last - tip_margin else None
+    return None

@@ -50,6 +50,7 @@ from manip_system.systems.held_body import (
     Hole,
     fit_body,
     fit_hole,
+    hang_slide,
     peg_through_body,
     threaded,
 )
@@ -644,6 +645,7 @@ class Supervisor(LeafSystem):
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
                            place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn,
                            place_slide_m=plan.info.get("slide_m"), place_thread_m=plan.info.get("thread_m"),
+                           place_post_slide_m=plan.info.get("post_slide_m"),
                            place_held_inside=plan.info.get("held_inside"), place_on_peg=plan.info.get("on_peg"))
             return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
@@ -769,12 +771,15 @@ class Supervisor(LeafSystem):
         if not exact and len(held) and (cfg.place_along_peg or hole is not None
                                         or (turnable and (cfg.place_turns_deg or cfg.place_slides_m))):
             axis = peg_axis(X, held, s.scene.xyz)
-        thread_m = 0.0
+        thread_m = post_m = 0.0
         if hole is not None and not exact:
             peg = axis if axis is not None else line_near(X[:3, :3] @ hole.centre + X[:3, 3], s.scene.xyz)
             if peg is not None and abs(float(X[:3, :3] @ hole.axis @ peg.direction)) >= _THREAD_MIN_COS:
                 X_thr = threaded(X, hole, peg.point, peg.direction)
                 thread_m = float(np.linalg.norm((X_thr[:3, :3] - X[:3, :3]) @ hole.centre + X_thr[:3, 3] - X[:3, 3]))
+                post_m = hang_slide(X_thr, hole, s.grasp.xyz, peg.point, peg.direction, s.scene.xyz) or 0.0
+                if post_m:  # the body, once hanging, would lie against the post: along the peg, up
+                    X_thr[:3, 3] += post_m * (peg.direction if peg.direction[2] >= 0 else -peg.direction)
                 X, axis = X_thr, peg
         if body is not None and axis is not None:
             radii = peg_through_body(body, X, axis.point, axis.direction)
@@ -805,6 +810,7 @@ class Supervisor(LeafSystem):
                     out.info["on_peg"] = along is not None
                     out.info["slide_m"] = slide
                     out.info["thread_m"] = thread_m
+                    out.info["post_slide_m"] = post_m
                     return (out, np.asarray(u), turn), aside
                 aside |= out.where == _SET_ASIDE
                 if not moved and fresh:  # the turns' own failures are not reported one by one

@@ -16,9 +16,11 @@ from manip_system.systems import SupervisorConfig
 from manip_system.systems import supervisor as sup_mod
 from manip_system.systems.full_stack import default_supervisor_config
 from manip_system.systems.held_body import (
+    Body,
     Hole,
     fit_body,
     fit_hole,
+    hang_slide,
     line_distance,
     peg_through_body,
     threaded,
@@ -198,7 +200,8 @@ def test_no_hole_without_handle_points() -> None:
 
 
 def test_a_threaded_release_puts_the_hole_on_the_peg_by_the_least_motion() -> None:
-    hole = Hole(np.array([0.01, 0.06, 0.05]), np.array([0.0, 0.0, 1.0]), 40)
+    body = Body(np.array([0.0, 0.02, 0.05]), np.array([0.0, 0.0, 1.0]), 0.04, 0.9)
+    hole = Hole(np.array([0.01, 0.06, 0.05]), np.array([0.0, 0.0, 1.0]), 40, body)
     X = np.eye(4)
     X[:3, :3] = rotation_about(np.array([0.3, -0.5, 0.8]), 2.0)
     X[:3, 3] = (0.4, -0.1, 0.3)
@@ -278,3 +281,48 @@ def test_threading_is_set_for_the_mug_only() -> None:
     assert SupervisorConfig().place_thread_hole is False
     assert default_supervisor_config("mug_on_hanger").place_thread_hole is True
     assert default_supervisor_config("bottle_on_tray").place_thread_hole is False
+
+
+def _hanger_points(rng: np.random.Generator, root: np.ndarray, peg_dir: np.ndarray, peg_length: float,
+                   post_radius: float = 0.012) -> np.ndarray:
+    """A post (a vertical cylinder up to 1.5 cm above ``root``) and a peg of radius 6 mm from its
+    axis at ``root`` along ``peg_dir``: points on their surfaces."""
+    a = rng.uniform(0.0, 2 * np.pi, 3000)
+    post = np.stack([root[0] + post_radius * np.cos(a), root[1] + post_radius * np.sin(a),
+                     rng.uniform(0.0, root[2] + 0.015, 3000)], axis=1)
+    e1 = np.cross(peg_dir, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(peg_dir, e1)
+    t, b = rng.uniform(post_radius, peg_length, 800), rng.uniform(0.0, 2 * np.pi, 800)
+    peg = root + t[:, None] * peg_dir + 0.006 * (np.cos(b)[:, None] * e1 + np.sin(b)[:, None] * e2)
+    return np.concatenate([post, peg])
+
+
+def test_a_threaded_release_is_slid_off_the_post_until_the_hanging_body_clears_it() -> None:
+    """The hole on a peg that rises at 14 degrees from a post of radius 9 mm (as at mug unseen
+    instances 700 and 732, whose mugs, let go 1-6 mm under one body radius from the post's axis,
+    swung against the post and off the peg): released 2 mm under a body radius from the post's
+    axis, the release is slid up the peg, by at most 3 cm, to where the swinging body clears the
+    post; released well clear of it, it stays; with a peg too short to slide along, None."""
+    rng = np.random.default_rng(4)
+    mug = Mug.sample(rng, "seen")
+    cloud, X_GH = _mug_cloud_G(mug, np.pi, np.array([0.0, 1.0, 0.2]) / np.hypot(1.0, 0.2), rng)
+    hole = fit_hole(cloud, fit_body(beyond_fingers(cloud, margin=0.02)))
+    root, peg_dir = np.array([0.6, 0.0, 0.35]), np.array([np.cos(0.24), 0.0, np.sin(0.24)])
+    scene = _hanger_points(rng, root, peg_dir, 0.13, post_radius=0.009)
+    for s, slid in ((mug.radius - 0.002, True), (0.009 + mug.radius + 0.02, False)):
+        # the true hole s along the peg, then the fitted one on its axis
+        X = threaded(_hole_pose(X_GH, root + s * peg_dir, peg_dir), hole, root, peg_dir)
+        slide = hang_slide(X, hole, cloud, root, peg_dir, scene)
+        assert slide is not None
+        assert hang_slide(X, hole, cloud, root, -peg_dir, scene) == slide  # the peg's sign does not matter
+        if slid:
+            assert 0.0 < slide <= 0.03, slide
+            X_up = X.copy()
+            X_up[:3, 3] += slide * peg_dir
+            assert hang_slide(X_up, hole, cloud, root, peg_dir, scene) == 0.0
+        else:
+            assert slide == 0.0
+    short = _hanger_points(rng, root, peg_dir, mug.radius + 0.008, post_radius=0.009)
+    X = threaded(_hole_pose(X_GH, root + (mug.radius - 0.002) * peg_dir, peg_dir), hole, root, peg_dir)
+    assert hang_slide(X, hole, cloud, root, peg_dir, short) is None
