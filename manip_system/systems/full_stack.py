@@ -143,8 +143,9 @@ MUG_PLACE_SLIDES_M = (0.01, -0.01, 0.02, -0.02)
 
 #: Thread each mug release on the peg by the handle's hole fitted to the grasp cloud
 #: (``SupervisorConfig.place_thread_hole``). On 16 captured unseen-instance place observations
-#: (700-715) the fitted hole lay a median 4 mm from the true one (axis 3 degrees); the peg's true
-#: axis passed through the hole at 8 of the 42 top-three releases as proposed, at 40 threaded.
+#: (700-715) the fitted hole lay a median 3.1 mm from the true one (axis 2.4 degrees); the peg's
+#: true axis passed through the hole at 8 of the 42 top-three releases that met a peg as proposed,
+#: at all 42 threaded.
 MUG_PLACE_THREAD_HOLE = True
 
 

@@ -1,4 +1,5 @@
-"""The held mug's body as a cylinder, from its points alone, and whether a peg would run through it.
+"""The held mug's body and its handle's hole, from its points alone: whether a peg would run
+through the body, the release that threads the hole on the peg, and how far up the peg to let go.
 
 The place model has spurious modes: at the executed releases of the three learned mug default
 episodes that missed the peg (at b19dfd2: seeds 510, 527 and 546), the peg's axis passed within 0.1
@@ -11,6 +12,13 @@ around z_G (an algebraic least-squares fit, refitted on its inliers): the direct
 holds the most points within ``tolerance`` is the body's axis. A rim grasp holds the mug nearly
 upright in G: over 39 captured learned mug grasps the true axis lay 3-12 degrees from z_G, and the
 fit found it within a median 4 degrees (3 of 39 beyond 15), the radius within 2 mm.
+
+The hole lies between the body and the handle's points beyond it (:func:`fit_hole`): on 16
+captured place observations of learned unseen-instance mug episodes (seeds 700-715) it was found a
+median 3.1 mm from the true one (15 mm at worst), its axis a median 2.4 degrees off (18 at
+worst). The place model's releases put the peg's true axis through the hole at 8 of those
+episodes' 42 top-three releases that met a peg; moved so that the fitted hole lies on the peg's
+axis as found in the clouds (:func:`threaded`), at all 42.
 """
 
 from __future__ import annotations
