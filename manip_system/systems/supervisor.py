@@ -777,10 +777,7 @@ class Supervisor(LeafSystem):
             if peg is not None and abs(float(X[:3, :3] @ hole.axis @ peg.direction)) >= _THREAD_MIN_COS:
                 X_thr = threaded(X, hole, peg.point, peg.direction)
                 thread_m = float(np.linalg.norm((X_thr[:3, :3] - X[:3, :3]) @ hole.centre + X_thr[:3, 3] - X[:3, 3]))
-                post_m = hang_slide(X_thr, hole, s.grasp.xyz, peg.point, peg.direction, s.scene.xyz) or 0.0
-                if post_m:  # the body, once hanging, would lie against the post: along the peg, up
-                    X_thr[:3, 3] += post_m * (peg.direction if peg.direction[2] >= 0 else -peg.direction)
-                X, axis = X_thr, peg
+                (X, post_m), axis = self._off_post(X_thr, hole, peg, s), peg
         if body is not None and axis is not None:
             radii = peg_through_body(body, X, axis.point, axis.direction)
             if radii < cfg.place_min_body_radii:
@@ -795,6 +792,9 @@ class Supervisor(LeafSystem):
             moved = bool(turn or slide)
             if moved and not at_pose:
                 break  # it failed on the way there, which turning the release does not change
+            post_t = post_m if not moved else 0.0
+            if turn and thread_m:  # a turn moves the body, and where it swings
+                X_t, post_t = self._off_post(X_t, hole, axis, s)
             if exact:
                 approaches = [h]
             elif along is not None and (moved or cfg.place_along_peg):
@@ -810,7 +810,7 @@ class Supervisor(LeafSystem):
                     out.info["on_peg"] = along is not None
                     out.info["slide_m"] = slide
                     out.info["thread_m"] = thread_m
-                    out.info["post_slide_m"] = post_m
+                    out.info["post_slide_m"] = post_t
                     return (out, np.asarray(u), turn), aside
                 aside |= out.where == _SET_ASIDE
                 if not moved and fresh:  # the turns' own failures are not reported one by one
@@ -819,6 +819,18 @@ class Supervisor(LeafSystem):
                     at_pose = True  # read only before the first turn, i.e. for the candidate itself
                     break
         return None, aside
+
+    @staticmethod
+    def _off_post(X_WG: np.ndarray, hole: Hole, peg, s: SupervisorState) -> tuple[np.ndarray, float]:
+        """``(X_WG`` slid up the ``peg`` until the held body, swinging down to hang from the ``hole``,
+        clears the scene (:func:`.held_body.hang_slide`), the slide [m]): unmoved, 0, when it
+        already does or no slide does."""
+        d = hang_slide(X_WG, hole, s.grasp.xyz, peg.point, peg.direction, s.scene.xyz) or 0.0
+        if not d:
+            return X_WG, 0.0
+        out = np.array(X_WG, dtype=np.float64)
+        out[:3, 3] += d * (peg.direction if peg.direction[2] >= 0 else -peg.direction)
+        return out, d
 
     def _release_poses(self, X_WG: np.ndarray, hint: np.ndarray | None, axis, along: np.ndarray | None,
                        turnable: bool) -> list[tuple[float, float, np.ndarray, np.ndarray | None]]:
