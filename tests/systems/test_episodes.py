@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -19,6 +20,7 @@ from pydrake.multibody.math import SpatialVelocity
 from manip_system.sim.tasks import TASK_OBJECTS, sample_task_scenario
 from manip_system.systems import TIMING_KEYS, Phase, build_full_stack, run_episode
 from manip_system.systems.approach import directions_around
+from manip_system.systems.full_stack import default_supervisor_config
 
 PHASES = ["settle", "observe_pick", "propose_pick", "execute_pick", "inspect", "observe_place", "propose_place",
           "execute_place", "done"]
@@ -28,8 +30,11 @@ def _gt_stack(task: str, seed: int, hint: bool | str = True):
     pick = GroundTruthPick()
     place = GroundTruthPlace(hint is True, cone_hint_deg=15.0 if hint == "cone" else None,
                              decoy_height=0.2 if task == "bottle_on_tray" else None)
+    # With the cone hint, the test is of the search around it: the release is not threaded (threaded,
+    # it would meet the peg beside its hole and be approached along the peg first).
+    config = dataclasses.replace(default_supervisor_config(task), place_thread_hole=False) if hint == "cone" else None
     stack = build_full_stack(sample_task_scenario(task, seed), pick_proposer=pick, place_proposer=place,
-                             num_candidates=6)
+                             num_candidates=6, supervisor_config=config)
     pick.stack = place.stack = stack
     return stack, place
 
