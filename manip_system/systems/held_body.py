@@ -119,12 +119,15 @@ def peg_through_body(body: Body, X_WG: np.ndarray, peg_point_W: np.ndarray, peg_
 @dataclass(frozen=True)
 class Hole:
     """A handle's hole in G: its ``centre`` [3] [m], unit ``axis`` [3] (the way a peg passes through
-    it, sign arbitrary), from ``num_points`` handle points beside the ``body`` it belongs to."""
+    it, sign arbitrary), from ``num_points`` handle points beside the ``body`` it belongs to, whose
+    surface points in the grasp cloud span ``body_span`` [m] along its axis from ``body.point``
+    (None with fewer than 10 of them)."""
 
     centre: np.ndarray
     axis: np.ndarray
     num_points: int
     body: Body
+    body_span: tuple[float, float] | None = None
 
 
 def fit_hole(
@@ -170,7 +173,9 @@ def fit_hole(
     x, z = x[near], z[near]
     lo, hi = np.percentile(z, [2.0, 98.0])
     centre = body.point + 0.5 * (lo + hi) * u + 0.5 * (body.radius + np.percentile(x, 98.0) - 2 * bar_radius) * out
-    return Hole(centre, np.cross(u, out), int(np.count_nonzero(near)), body)
+    on = np.abs(r - body.radius) < 0.004
+    span = tuple(float(v) for v in np.percentile(along[on], [1.0, 99.0])) if np.count_nonzero(on) >= 10 else None
+    return Hole(centre, np.cross(u, out), int(np.count_nonzero(near)), body, span)
 
 
 def threaded(X_WG: np.ndarray, hole: Hole, peg_point_W: np.ndarray, peg_direction_W: np.ndarray) -> np.ndarray:
@@ -193,7 +198,6 @@ def threaded(X_WG: np.ndarray, hole: Hole, peg_point_W: np.ndarray, peg_directio
 def hang_slide(
     X_WG: np.ndarray,
     hole: Hole,
-    grasp_xyz_G: np.ndarray,
     peg_point_W: np.ndarray,
     peg_direction_W: np.ndarray,
     scene_xyz_W: np.ndarray,
@@ -208,14 +212,15 @@ def hang_slide(
 ) -> float | None:
     """How far [m] to slide a release threaded on a peg (``X_WG``, the ``hole`` on the peg's axis)
     towards the peg's rising end so that the hole's body, hanging from it below the peg, clears the
-    scene (``grasp_xyz_G``: the inspected grasp cloud, which gives the body's length): 0 when it already does, None when no slide within ``reach`` does, or one would take the
-    hole within ``tip_margin`` of the last peg point.
+    scene: 0 when it already does, None when no slide within ``reach`` does, when one would take the
+    hole within ``tip_margin`` of the last peg point, or without the body's length
+    (``hole.body_span``).
 
     A mug let go on a peg by its handle swings about the peg until its body lies under it; the body
     spans one radius either side of the hole along the peg, so swinging from a release too near
     the peg's root it strikes the post and is pushed off the peg (the demonstrator releases one
-    radius, the post's and 1 cm from the post's axis). The body is the fitted cylinder, as long as
-    the grasp cloud's points on its surface, at ``num_swing`` turns about the peg's axis from the
+    radius, the post's and 1 cm from the post's axis). The body is the fitted cylinder over
+    ``hole.body_span``, at ``num_swing`` turns about the peg's axis from the
     release to where its axis point lies under the hole; it clears the scene when at none of them
     a scene point farther than ``peg_radius`` from the peg's axis (not the peg's own) lies within
     ``margin`` of it; a clearing slide is lengthened by ``extra``."""
@@ -224,12 +229,9 @@ def hang_slide(
     tip = u if u[2] >= 0 else -u
     p = np.asarray(peg_point_W, dtype=np.float64)
     scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
-    grasp = np.asarray(grasp_xyz_G, dtype=np.float64).reshape(-1, 3)
-    a = (grasp - body.point) @ body.direction
-    on = np.abs(np.linalg.norm(grasp - body.point - np.outer(a, body.direction), axis=1) - body.radius) < 0.004
-    if np.count_nonzero(on) < 10 or len(scene) == 0:
+    if hole.body_span is None or len(scene) == 0:
         return None
-    lo, hi = np.percentile(a[on], [1.0, 99.0])
+    lo, hi = hole.body_span
     c = X[:3, :3] @ hole.centre + X[:3, 3]
     v = X[:3, :3] @ body.point + X[:3, 3] - c
     v_perp = v - (v @ u) * u

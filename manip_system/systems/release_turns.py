@@ -70,11 +70,10 @@ def peg_axis(
     pts = scene[np.isfinite(dist)]
     if len(pts) < min_points:
         return None
-    centre = pts.mean(axis=0)
-    var, vec = np.linalg.eigh(np.cov((pts - centre).T))
-    if var[-1] < min_elongation * max(var[-2], 1e-12):
+    line = _principal_line(pts, min_elongation)
+    if line is None:
         return None
-    u = vec[:, -1] / np.linalg.norm(vec[:, -1])
+    centre, u, vec = line
     d = held_W - centre
     along = d @ u
     radial = d - along[:, None] * u
@@ -103,11 +102,18 @@ def line_near(
     pts = scene[np.linalg.norm(scene - np.asarray(point_W, dtype=np.float64), axis=1) < radius]
     if len(pts) < max(min_points, 3):
         return None
+    line = _principal_line(pts, min_elongation)
+    return None if line is None else Axis(line[0], line[1], len(pts))
+
+
+def _principal_line(pts: np.ndarray, min_elongation: float):
+    """``(centroid, unit principal direction, eigenvectors [3, 3] by ascending variance)`` of
+    ``pts [N, 3]``, or None when the largest variance is under ``min_elongation`` times the next."""
     centre = pts.mean(axis=0)
     var, vec = np.linalg.eigh(np.cov((pts - centre).T))
     if var[-1] < min_elongation * max(var[-2], 1e-12):
         return None
-    return Axis(centre, vec[:, -1] / np.linalg.norm(vec[:, -1]), len(pts))
+    return centre, vec[:, -1] / np.linalg.norm(vec[:, -1]), vec
 
 
 def rotation_about(direction: np.ndarray, angle: float) -> np.ndarray:

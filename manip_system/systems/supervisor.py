@@ -722,13 +722,11 @@ class Supervisor(LeafSystem):
         unlike = self._unlike_demos(proposals)
         limit = cfg.place_max_inside  # no grasp cloud: nothing is counted, nothing set aside
         search = _PlaceSearch(planner, q_cmd, held, cloud, s.grasp.xyz if s.grasp is not None else None)
-        body = hole = None
+        fitted = None  # the held body, for the body test and the hole
         if (cfg.place_min_body_radii is not None or cfg.place_thread_hole) and s.grasp is not None:
-            body = fit_body(beyond_fingers(s.grasp.xyz, margin=_BODY_MARGIN))
-        if cfg.place_thread_hole and body is not None:
-            hole = fit_hole(s.grasp.xyz, body)
-        if cfg.place_min_body_radii is None:
-            body = None
+            fitted = fit_body(beyond_fingers(s.grasp.xyz, margin=_BODY_MARGIN))
+        hole = fit_hole(s.grasp.xyz, fitted) if cfg.place_thread_hole and fitted is not None else None
+        body = fitted if cfg.place_min_body_radii is not None else None
         rejections, tried, set_aside = [], False, []
         # releases from above first (``place_down_cone_deg``), each group in rank order
         above = proposals.info.get("from_above")
@@ -831,7 +829,7 @@ class Supervisor(LeafSystem):
         """``(X_WG`` slid up the ``peg`` until the held body, swinging down to hang from the ``hole``,
         clears the scene (:func:`.held_body.hang_slide`), the slide [m]): unmoved, 0, when it
         already does or no slide does."""
-        d = hang_slide(X_WG, hole, s.grasp.xyz, peg.point, peg.direction, s.scene.xyz) or 0.0
+        d = hang_slide(X_WG, hole, peg.point, peg.direction, s.scene.xyz) or 0.0
         if not d:
             return X_WG, 0.0
         out = np.array(X_WG, dtype=np.float64)

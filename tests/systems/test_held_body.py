@@ -313,16 +313,16 @@ def test_a_threaded_release_is_slid_off_the_post_until_the_hanging_body_clears_i
     for s, slid in ((mug.radius - 0.002, True), (0.009 + mug.radius + 0.02, False)):
         # the true hole s along the peg, then the fitted one on its axis
         X = threaded(_hole_pose(X_GH, root + s * peg_dir, peg_dir), hole, root, peg_dir)
-        slide = hang_slide(X, hole, cloud, root, peg_dir, scene)
+        slide = hang_slide(X, hole, root, peg_dir, scene)
         assert slide is not None
-        assert hang_slide(X, hole, cloud, root, -peg_dir, scene) == slide  # the peg's sign does not matter
+        assert hang_slide(X, hole, root, -peg_dir, scene) == slide  # the peg's sign does not matter
         if slid:
             assert 0.0 < slide <= 0.03, slide
             X_up = X.copy()
             X_up[:3, 3] += slide * peg_dir
-            assert hang_slide(X_up, hole, cloud, root, peg_dir, scene) == 0.0
+            assert hang_slide(X_up, hole, root, peg_dir, scene) == 0.0
         else:
             assert slide == 0.0
     short = _hanger_points(rng, root, peg_dir, mug.radius + 0.008, post_radius=0.009)
     X = threaded(_hole_pose(X_GH, root + (mug.radius - 0.002) * peg_dir, peg_dir), hole, root, peg_dir)
-    assert hang_slide(X, hole, cloud, root, peg_dir, short) is None
+    assert hang_slide(X, hole, root, peg_dir, short) is None
