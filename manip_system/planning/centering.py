@@ -81,3 +81,58 @@ def center_along_pads(
     out = X_WG.copy()
     out[:3, 3] = p + shift * R[:, 1]
     return out, shift
+
+
+def back_off_tips(
+    X_WG: np.ndarray,
+    xyz_W: np.ndarray,
+    region: PadRegion,
+    *,
+    pad_length: float = 0.02,
+    tip_band: float = 0.008,
+    pad_half_y: float = 0.012,
+    tolerance: float = 0.002,
+    max_back: float = 0.03,
+    step: float = 0.001,
+    min_points: int = 8,
+) -> tuple[np.ndarray, float]:
+    """Back the grasp ``X_WG`` off along -z_G while the fingertips would close on a part wider than
+    the rest of what lies between the pads.
+
+    Closing, each pad stops on the widest point within its reach. When that point lies at the pads'
+    tips and the object widens towards them (a bottle's shoulder under its cap), the pads press on a
+    slope that pushes the object out along z_G: it slides in the fingers while it is carried. Backed
+    off, the pads close on the part above it instead.
+
+    The pads are the last ``pad_length`` of ``region.z_range`` (up to the fingertips at its high
+    end); a point is between them when ``|x_G| < region.half_x`` and ``|y_G| < pad_half_y``. A pose
+    is accepted when the widest point (largest ``|x_G|``) in the last ``tip_band`` is at most
+    ``tolerance`` wider than the widest one higher up the pads; the pose is tried at 0, ``step``,
+    ... up to ``max_back``.
+
+    Returns:
+        ``(X_WG backed off [4, 4], distance [m] along -z_G)``: the input and 0.0 when it is
+        accepted as it is, when fewer than ``min_points`` points would lie between the pads, or when
+        no distance up to ``max_back`` is accepted (an object that widens all along the pads).
+    """
+    X_WG = np.asarray(X_WG, dtype=np.float64)
+    xyz_W = np.asarray(xyz_W, dtype=np.float64).reshape(-1, 3)
+    R, p = X_WG[:3, :3], X_WG[:3, 3]
+    q = (xyz_W - p) @ R
+    q = q[(np.abs(q[:, 0]) < region.half_x) & (np.abs(q[:, 1]) < pad_half_y)]
+    width, z = np.abs(q[:, 0]), q[:, 2]
+    z_tip = region.z_range[1]
+    for back in np.arange(0.0, max_back + 0.5 * step, step):
+        zb = z + back  # the points' z_G once G is backed off by `back`
+        on_pads = (zb >= z_tip - pad_length) & (zb <= z_tip)
+        if on_pads.sum() < min_points:
+            break
+        tip = on_pads & (zb > z_tip - tip_band)
+        rest = on_pads & ~tip
+        if not tip.any() or not rest.any() or width[tip].max() <= width[rest].max() + tolerance:
+            if back == 0.0:
+                break
+            out = X_WG.copy()
+            out[:3, 3] = p - back * R[:, 2]
+            return out, float(back)
+    return X_WG.copy(), 0.0

@@ -54,6 +54,10 @@ class PlannerConfig:
         grasp_centering: pick candidates are moved along y_G to the middle of the scene points
             between the finger pads, by at most this much [m] (:mod:`~manip_system.planning.centering`,
             :meth:`Planner.center_grasps`); 0 disables it.
+        grasp_tip_backoff: pick candidates whose fingertips would close on a part wider than the rest of
+            what lies between the pads (a bottle's shoulder under its cap) are backed off along -z_G by
+            at most this much [m] (:func:`~manip_system.planning.centering.back_off_tips`,
+            :meth:`Planner.back_off_grasps`); 0 (the default) disables it.
         seed: seed of the random IK seeds.
     """
 
@@ -82,6 +86,7 @@ class PlannerConfig:
     try_flipped_place: bool = True
     candidate_budget: float = 0.0
     grasp_centering: float = 0.02
+    grasp_tip_backoff: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -95,7 +100,7 @@ class PlannerConfig:
         non_negative = (
             "pregrasp_offset", "lift_height", "preplace_offset", "retreat_offset", "min_distance",
             "cloud_margin", "grasp_width_closed", "gripper_dwell", "lift_contact_zone", "place_contact_zone",
-            "candidate_budget", "grasp_centering",
+            "candidate_budget", "grasp_centering", "grasp_tip_backoff",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0:

@@ -24,7 +24,7 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from manip_system.planning.centering import PadRegion, center_along_pads
+from manip_system.planning.centering import PadRegion, back_off_tips, center_along_pads
 from manip_system.planning.collision import CollisionModel, ObstacleCloud, points_in_box
 from manip_system.planning.ik import IkResult, IkSolver, RejectReason
 from manip_system.planning.limits import JointLimits, iiwa14_limits
@@ -117,11 +117,35 @@ class Planner:
         """Grasps ``X_WG [K, 4, 4]`` moved along y_G to the middle of the points of ``xyz_W`` (the
         full-resolution scene cloud) between the pads (:func:`center_along_pads`, at most
         ``config.grasp_centering``): ``(X_WG [K, 4, 4], shifts [K] m)``; unchanged when it is 0."""
+        return self._refine_grasps(X_WG, xyz_W, width, self.config.grasp_centering,
+                                   lambda X, region, limit: center_along_pads(X, xyz_W, region, max_shift=limit))
+
+    def centering_residuals(self, X_WG: np.ndarray, xyz_W: np.ndarray, width: float | None = None) -> np.ndarray:
+        """``[K]`` how far [m] along y_G the grasps ``X_WG`` still lie from the middle of the points of
+        ``xyz_W`` between their pads: the shift :func:`center_along_pads` would make without a bound
+        (about 0 for a grasp :meth:`center_grasps` centred within its bound; 0 with no points)."""
         X_WG = validate_poses(X_WG, "X_WG")
-        if self.config.grasp_centering <= 0 or xyz_W is None or len(xyz_W) == 0:
+        if xyz_W is None or len(xyz_W) == 0:
+            return np.zeros(len(X_WG))
+        region = self.pad_region(self.config.grasp_width_open if width is None else _as_width(width))
+        return np.array([center_along_pads(X, xyz_W, region, max_shift=np.inf)[1] for X in X_WG])
+
+    def back_off_grasps(self, X_WG: np.ndarray, xyz_W: np.ndarray, width: float | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Grasps ``X_WG [K, 4, 4]`` backed off along -z_G where their fingertips would close on a part
+        wider than the rest between the pads (:func:`back_off_tips`, at most
+        ``config.grasp_tip_backoff``): ``(X_WG [K, 4, 4], distances [K] m)``; unchanged when it is 0."""
+        return self._refine_grasps(X_WG, xyz_W, width, self.config.grasp_tip_backoff,
+                                   lambda X, region, limit: back_off_tips(X, xyz_W, region, max_back=limit))
+
+    def _refine_grasps(self, X_WG, xyz_W, width, limit: float, refine) -> tuple[np.ndarray, np.ndarray]:
+        """``refine(X [4, 4], pad region, limit) -> (X, distance)`` applied to each grasp (none when
+        ``limit`` is 0 or the cloud is empty): ``(X_WG [K, 4, 4], distances [K])``."""
+        X_WG = validate_poses(X_WG, "X_WG")
+        if limit <= 0 or xyz_W is None or len(xyz_W) == 0:
             return X_WG, np.zeros(len(X_WG))
         region = self.pad_region(self.config.grasp_width_open if width is None else _as_width(width))
-        out = [center_along_pads(X, xyz_W, region, max_shift=self.config.grasp_centering) for X in X_WG]
+        out = [refine(X, region, limit) for X in X_WG]
         return np.stack([X for X, _ in out]), np.array([d for _, d in out])
 
     # -- scene cloud ------------------------------------------------------------------------
@@ -511,8 +535,9 @@ class Planner:
         held_object_xyz_G: np.ndarray | None = None,
         opening: float | None = None,
         approach_W: np.ndarray | None = None,
+        order: np.ndarray | None = None,
     ) -> FilterResult:
-        """Return the first candidate (in rank order) with a complete collision-free plan.
+        """Return the first candidate (in rank order, or ``order``) with a complete collision-free plan.
 
         Args:
             candidates: ``[K, 4, 4]`` ranked X_WG (best first), or a ``PoseProposals``.
@@ -522,6 +547,8 @@ class Planner:
             held_object_xyz_G: for "place", the held object's points in G.
             opening: finger separation [m] for the approach (pick) or the release (place).
             approach_W: for "place", the world direction of the final placing motion.
+            order: indices of ``candidates`` in the order to try them (a permutation; default rank
+                order); the result's index and the rejections' indices stay positions in ``candidates``.
 
         Returns:
             A :class:`FilterResult` with a typed :class:`Rejection` for every rejected candidate.
@@ -538,10 +565,16 @@ class Planner:
             self.model.attach_object(held_object_xyz_G)
         cloud = self.obstacle_cloud(cloud_xyz_W, q0)
         self.model.detach_object()
+        if order is None:
+            order = np.arange(len(X_all))
+        order = [int(i) for i in np.asarray(order).reshape(-1)]
+        if sorted(order) != list(range(len(X_all))):
+            raise ValueError(f"order must be a permutation of the {len(X_all)} candidates' indices, got {order}")
         rejections = []
-        for i, X in enumerate(X_all):
-            if i > 0 and self.budget_spent(t0):
-                rejections.extend(self.budget_rejections(range(i, len(X_all)), t0))
+        for k, i in enumerate(order):
+            X = X_all[i]
+            if k > 0 and self.budget_spent(t0):
+                rejections.extend(self.budget_rejections(order[k:], t0))
                 break
             if stage == "pick":
                 out = self.plan_pick(X, q0, cloud=cloud, opening=opening)

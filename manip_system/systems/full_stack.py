@@ -105,9 +105,23 @@ class FullStack:
         return to_matrix(plant.EvalBodyPoseInWorld(self.plant_context, body)) @ X_BG
 
 
+#: Most a bottle pick candidate is backed off along -z_G when its fingertips would close on the
+#: bottle's shoulder under the cap (``PlannerConfig.grasp_tip_backoff``) [m].
+BOTTLE_GRASP_TIP_BACKOFF = 0.03
+
+
+#: Bottle pick candidates still this far [m] off the middle of the points between the pads once
+#: centred are planned after the others (``SupervisorConfig.pick_off_center``).
+BOTTLE_PICK_OFF_CENTER = 0.005
+
+
 def default_planner_config(task: str) -> PlannerConfig:
-    """The planner settings of the scripted episodes for ``task``."""
-    return task_planner_config(task)
+    """The planner settings of learned episodes of ``task``: those of the scripted episodes, and for
+    the bottle the pick candidates backed off the shoulder (``grasp_tip_backoff``)."""
+    config = task_planner_config(task)
+    if task == "bottle_on_tray":
+        config = dataclasses.replace(config, grasp_tip_backoff=BOTTLE_GRASP_TIP_BACKOFF)
+    return config
 
 
 #: Most points of the inspected mug cloud allowed inside a fixture on the way into a release
@@ -154,12 +168,13 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     for the mug the threading test on the way into a release (``place_max_inside``), releases
     from above first (``place_down_cone_deg``), releases that would run the peg through the body set
     aside (``place_min_body_radii``) and slides along the peg after the turns (``place_slides_m``),
-    for the bottle the release seated on the tray's floor (``place_seat``)."""
+    for the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
+    left off the middle of the pads planned last (``pick_off_center``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,
                                 place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M,
                                 place_thread_hole=MUG_PLACE_THREAD_HOLE)
-    return SupervisorConfig(place_seat=True)
+    return SupervisorConfig(place_seat=True, pick_off_center=BOTTLE_PICK_OFF_CENTER)
 
 
 def build_full_stack(

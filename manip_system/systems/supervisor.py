@@ -15,7 +15,9 @@ the object is put back where it was picked and picked again, away from that gras
 EXECUTE_PLACE then returns to OBSERVE_PICK instead of DONE.
 Before planning, candidates whose grasp cloud would reach below the table (``floor_z``) are
 skipped, from a pool larger than the K planned, and pick candidates are centered along the finger
-pads on the observed points between them (``Planner.center_grasps``). A place candidate that fails
+pads on the observed points between them (``Planner.center_grasps``), then backed off where
+their fingertips would close on a part wider than the rest between the pads
+(``Planner.back_off_grasps``, off unless ``PlannerConfig.grasp_tip_backoff`` is set). A place candidate that fails
 at the place pose itself is tried turned about the peg its held object would hang on
 (:mod:`.release_turns`, ``place_turns_deg``), approached along the peg.
 Grasps are judged from the measured WSG finger separation only. Proposals, planning and observations
@@ -107,6 +109,13 @@ class SupervisorConfig:
             plan; the last ends with GRASP_FAILED / NO_FEASIBLE_PICK. With 3, a third grasp picked 4 of
             10 bottles whose first two closed on nothing, and searching again after a search without a
             plan rescued 2 of 14 episodes that had ended NO_FEASIBLE_PICK.
+        pick_off_center: pick candidates that still lie more than this [m] along y_G from the middle
+            of the points between their pads once centred (``Planner.centering_residuals``: the
+            centering's bound was reached) are planned after the others; None (the default) plans
+            them in rank order. Of 900 bottle pick candidates (the top 10 of 90 all-combined and
+            unseen-instance scenes), 74 lay 5 mm or more off once centred, 3 of them within 6 mm
+            (12 mm across the pads) and 15 degrees of a cap grasp by ground truth, against 409 of
+            the 813 under 3 mm.
         min_scene_points: fewer scene points than this is EMPTY_CLOUD.
         min_grasp_points: fewer grasp-cloud points than this is EMPTY_CLOUD.
         closed_width: a measured finger separation below this [m] means the fingers closed on nothing.
@@ -180,6 +189,7 @@ class SupervisorConfig:
     proposal_pool: int = 30
     floor_margin: float = 0.01
     max_grasp_attempts: int = 3
+    pick_off_center: float | None = None
     min_scene_points: int = 50
     min_grasp_points: int = 20
     closed_width: float = 0.003
@@ -217,6 +227,8 @@ class SupervisorConfig:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.place_min_body_radii is not None and not self.place_min_body_radii > 0:
             raise ValueError(f"SupervisorConfig.place_min_body_radii must be > 0 or None, got {self.place_min_body_radii}")
+        if self.pick_off_center is not None and not self.pick_off_center > 0:
+            raise ValueError(f"SupervisorConfig.pick_off_center must be > 0 or None, got {self.pick_off_center}")
         if self.place_max_inside is not None and not self.place_max_inside >= 0:
             raise ValueError(f"SupervisorConfig.place_max_inside must be >= 0 or None, got {self.place_max_inside}")
         if self.place_down_cone_deg is not None and not 0 < self.place_down_cone_deg <= 180:
@@ -525,12 +537,20 @@ class Supervisor(LeafSystem):
             self._draw_poses("pick_candidates", proposals.X_WG)
             t0 = time.perf_counter()
             X_centered, shifts = self.planner.center_grasps(proposals.X_WG, s.scene.xyz, self.opening)
-            proposals = dataclasses.replace(proposals, X_WG=X_centered)
+            X_backed, backs = self.planner.back_off_grasps(X_centered, s.scene.xyz, self.opening)
+            proposals = dataclasses.replace(proposals, X_WG=X_backed)
             s = self._info(s, pick_centering_mm=s.info.get("pick_centering_mm", []) + [
-                [round(1000 * float(d), 1) for d in shifts]])
+                [round(1000 * float(d), 1) for d in shifts]], pick_backoff_mm=s.info.get("pick_backoff_mm", []) + [
+                [round(1000 * float(d), 1) for d in backs]])
+            order = None
+            if cfg.pick_off_center is not None:
+                off = np.abs(self.planner.centering_residuals(proposals.X_WG, s.scene.xyz, self.opening))
+                order = np.argsort(off > cfg.pick_off_center, kind="stable")
+                s = self._info(s, pick_off_center=s.info.get("pick_off_center", []) + [
+                    np.flatnonzero(off > cfg.pick_off_center).tolist()])
             q = np.asarray(self._q_cmd.Eval(context), dtype=float)
             out = self.planner.filter_candidates(proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
-                                                 opening=self.opening)
+                                                 opening=self.opening, order=order)
             s = self._add_time(s, "planning", time.perf_counter() - t0)
             rej = [r.describe() for r in out.rejections]
             s = self._info(s, pick_rejections=s.info.get("pick_rejections", []) + [rej])

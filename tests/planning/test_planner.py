@@ -127,6 +127,18 @@ def test_filter_returns_first_feasible_with_typed_reasons(fresh_planner):
     assert all(r.reason is RejectReason.UNREACHABLE for r in far)
 
 
+def test_filter_tries_candidates_in_the_order_given_and_keeps_their_indices(fresh_planner):
+    scene = make_scene(11)
+    q = np.array([0.0, 0.35, 0.0, -1.65, 0.0, 1.15, 0.0])
+    order = [8, 7] + list(range(7)) + list(range(9, len(scene["pick"])))
+    res = fresh_planner.filter_candidates(scene["pick"], q, cloud_xyz_W=scene["cloud"], order=order)
+    assert res.success and res.index in order
+    tried = [r.index for r in res.rejections] + [res.index]
+    assert tried == order[: len(tried)]  # in the given order, named by their positions in the input
+    with pytest.raises(ValueError, match="permutation"):
+        fresh_planner.filter_candidates(scene["pick"], q, order=[0, 0, 1])
+
+
 def test_filter_accepts_pose_proposals_and_reports_all_rejections(fresh_planner, q_start):
     X = np.stack([grasp(1.7, 0.0, 0.2), grasp(1.6, 0.5, 0.1)])
     res = fresh_planner.filter_candidates(PoseProposals(X, np.array([2.0, 1.0])), q_start)
@@ -263,3 +275,40 @@ def test_pick_candidates_are_centered_between_the_pads(fresh_planner):
         fresh_planner.config = config
     np.testing.assert_array_equal(same, X)
     assert not zero.any()
+    # what is left off the middle: ~0 once centred, the bound's remainder when it was reached
+    res = fresh_planner.centering_residuals(out, cap, 0.09)
+    assert np.all(np.abs(res) < 0.003)
+    try:
+        fresh_planner.config = dataclasses.replace(config, grasp_centering=0.005)
+        bounded, shift = fresh_planner.center_grasps(X[:1], cap, 0.09)
+    finally:
+        fresh_planner.config = config
+    assert shift[0] == pytest.approx(0.005)
+    assert fresh_planner.centering_residuals(bounded, cap, 0.09)[0] == pytest.approx(0.009, abs=0.003)
+    assert not fresh_planner.centering_residuals(X, np.zeros((0, 3)), 0.09).any()
+
+
+def test_pick_candidates_are_backed_off_a_shoulder_only_when_set(fresh_planner):
+    """A cap (r 15 mm, 14 mm tall) and a neck over a shoulder sloping out at 45 degrees: a grasp
+    25 mm down closes its tips on the slope and is backed off along -z_G (up) when
+    ``grasp_tip_backoff`` is set, until its tips reach no more than 2 mm wider than the cap."""
+    rng = np.random.default_rng(2)
+    phi, d = rng.uniform(0, 2 * np.pi, 6000), rng.uniform(0.0, 0.06, 6000)
+    r = np.where(d < 0.014, 0.015, np.where(d < 0.028, 0.013, np.minimum(0.013 + (d - 0.028), 0.03)))
+    top = 0.25
+    cloud = np.stack([0.55 + r * np.cos(phi), r * np.sin(phi), top - d], axis=1)
+    X = np.eye(4)[None].copy()
+    X[0, :3, :3] = np.diag([1.0, -1.0, -1.0])
+    X[0, :3, 3] = (0.55, 0.0, top - 0.025)
+    same, zero = fresh_planner.back_off_grasps(X, cloud, 0.09)  # off by default
+    np.testing.assert_array_equal(same, X)
+    assert not zero.any()
+    config = fresh_planner.config
+    try:
+        fresh_planner.config = dataclasses.replace(config, grasp_tip_backoff=0.03)
+        out, back = fresh_planner.back_off_grasps(X, cloud, 0.09)
+    finally:
+        fresh_planner.config = config
+    z_tip = fresh_planner.pad_region(0.09).z_range[1]
+    assert back[0] > 0.005 and top - out[0, 2, 3] + z_tip < 0.028 + 0.005  # the tips off the slope
+    np.testing.assert_allclose(out[0, :2, 3], X[0, :2, 3], atol=1e-12)
