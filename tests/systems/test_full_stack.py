@@ -12,6 +12,7 @@ from _stubs import FixedProposer, GroundTruthPick
 
 from manip_system.sim.tasks import TASKS, sample_task_scenario
 from manip_system.systems import Outcome, Phase, build_full_stack, run_episode
+from manip_system.systems.full_stack import default_supervisor_config
 from manip_system.viz.meshcat_draw import start_meshcat
 
 
@@ -121,3 +122,58 @@ def test_proposer_error_ends_with_no_feasible_pick():
                              place_proposer=Broken())
     out = run_episode(stack, timeout_s=5.0)
     assert out["outcome"] == "no_feasible_pick" and "NaN poses" in out["reason"], out
+
+
+class _MovedFirst(GroundTruthPick):
+    """The best ground-truth grasp moved by ``offset_G`` (in its own frame G) first, then the rest."""
+
+    def __init__(self, offset_G) -> None:
+        self.offset_G = np.asarray(offset_G, dtype=float)
+
+    def propose(self, scene, grasp, num_samples=10, seed=0):
+        gt = super().propose(scene, grasp, num_samples - 1, seed)
+        moved = gt.X_WG[0].copy()
+        moved[:3, 3] += moved[:3, :3] @ self.offset_G
+        X = np.concatenate([moved[None], gt.X_WG])
+        return dataclasses.replace(gt, X_WG=X, scores=np.arange(len(X), 0, -1.0))
+
+
+def _plan_pick(pick, config=None):
+    stack = build_full_stack(sample_task_scenario("bottle_on_tray", 0), pick_proposer=pick,
+                             place_proposer=FixedProposer(_far_poses(1), "place"), num_candidates=4,
+                             supervisor_config=config)
+    pick.stack = stack
+    while stack.status().phase in (Phase.SETTLE, Phase.OBSERVE_PICK, Phase.PROPOSE_PICK):
+        stack.simulator.AdvanceTo(stack.context.get_time() + 0.05)
+        assert stack.context.get_time() < 2.0, stack.status().phase
+    return stack, stack.status()
+
+
+def test_a_bottle_grasp_left_off_the_pads_middle_is_planned_last():
+    """3 cm off the cap along the pads: centred by the bound (2 cm), still 1 cm off, so the bottle's
+    supervisor plans the next candidate first; with ``pick_off_center`` off it tries it first."""
+    s = _plan_pick(_MovedFirst((0.0, 0.03, 0.0)))[1]
+    assert s.phase is Phase.EXECUTE_PICK, s.reason
+    assert s.info["pick_off_center"] == [[0]] and s.info["pick_index"] == 1 and s.info["pick_rejections"] == [[]]
+    assert abs(s.info["pick_centering_mm"][0][0]) == pytest.approx(20.0)
+    s = _plan_pick(_MovedFirst((0.0, 0.03, 0.0)),
+                   dataclasses.replace(default_supervisor_config("bottle_on_tray"), pick_off_center=None))[1]
+    assert "pick_off_center" not in s.info
+    assert s.info["pick_index"] == 0 or s.info["pick_rejections"][0][0].startswith("candidate 0: ")
+
+
+def test_a_bottle_grasp_reaching_the_shoulder_is_backed_off():
+    """2.5 cm deeper than the cap's middle, the fingertips reach 7 mm or more into the shoulder: the
+    supervisor backs the grasp off along -z_G until they reach no more than a few millimetres into
+    it, and plans it; the ground-truth grasps after it are left alone."""
+    stack, s = _plan_pick(_MovedFirst((0.0, 0.0, 0.025)))
+    assert s.phase is Phase.EXECUTE_PICK and s.info["pick_index"] == 0, s.reason
+    back = s.info["pick_backoff_mm"][0]
+    assert 4.0 <= back[0] <= 20.0 and not any(back[1:])
+    bottle = stack.station.object_models["bottle"]
+    z_tip = stack.planner.pad_region(stack.supervisor.opening).z_range[1]
+    X_OG = np.linalg.solve(stack.X_WO("bottle"), s.plan.key_pose("grasp").X_WG)
+    tips_O = X_OG[2, 3] - z_tip  # z_G points down the bottle
+    shoulder_top = bottle.z_neck_start
+    assert tips_O - back[0] / 1000 < shoulder_top - 0.007  # where they were
+    assert tips_O > shoulder_top - 0.005
