@@ -54,6 +54,7 @@ class PlannerConfig:
         grasp_centering: pick candidates are moved along y_G to the middle of the scene points
             between the finger pads, by at most this much [m] (:mod:`~manip_system.planning.centering`,
             :meth:`Planner.center_grasps`); 0 disables it.
+        release_width: finger separation [m] a place opens to (0, the default: ``grasp_width_open``).
         grasp_tip_backoff: pick candidates whose fingertips would close on a part wider than the rest of
             what lies between the pads (a bottle's shoulder under its cap) are backed off along -z_G by
             at most this much [m] (:func:`~manip_system.planning.centering.back_off_tips`,
@@ -87,6 +88,7 @@ class PlannerConfig:
     candidate_budget: float = 0.0
     grasp_centering: float = 0.02
     grasp_tip_backoff: float = 0.0
+    release_width: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -100,7 +102,7 @@ class PlannerConfig:
         non_negative = (
             "pregrasp_offset", "lift_height", "preplace_offset", "retreat_offset", "min_distance",
             "cloud_margin", "grasp_width_closed", "gripper_dwell", "lift_contact_zone", "place_contact_zone",
-            "candidate_budget", "grasp_centering", "grasp_tip_backoff",
+            "candidate_budget", "grasp_centering", "grasp_tip_backoff", "release_width",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0:
@@ -115,6 +117,8 @@ class PlannerConfig:
                 f"PlannerConfig.ik_major_iterations must be an integer >= 1, got {self.ik_major_iterations!r}")
         if self.place_approach not in ("world_z", "gripper_z"):
             raise ValueError(f"PlannerConfig.place_approach must be 'world_z' or 'gripper_z', got {self.place_approach!r}")
+        if self.release_width > 0.11:
+            raise ValueError(f"PlannerConfig.release_width must be at most the WSG's 0.11 m, got {self.release_width}")
         if self.grasp_width_closed >= self.grasp_width_open:
             raise ValueError("PlannerConfig.grasp_width_closed must be smaller than grasp_width_open")
         if self.check_resolution > 0.05:

@@ -393,7 +393,8 @@ class Planner:
             cloud_xyz_W: ``[N, 3]`` observed scene points in W (points on the robot and held object are
                 dropped using ``q_current``).
             cloud: a prepared obstacle cloud (overrides ``cloud_xyz_W``).
-            opening: finger separation [m] at release (default ``config.grasp_width_open``); the fingers
+            opening: finger separation [m] at release (default ``config.release_width``, else
+                ``config.grasp_width_open``); the fingers
                 are checked at this width throughout (conservative while closed on the object).
             approach_W: ``[3]`` world direction of the final placing motion (e.g. along a peg); the
                 pre-place pose is ``config.preplace_offset`` back along it. None: ``config.place_approach``.
@@ -447,7 +448,7 @@ class Planner:
                 if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-9:
                     raise ValueError(f"approach_W must be a finite non-zero [3] vector, got {approach_W!r}")
                 X["preplace"] = translate_in_W(X["place"], -cfg.preplace_offset * u / np.linalg.norm(u))
-            w = _as_width(cfg.grasp_width_open if opening is None else opening)
+            w = _as_width(opening if opening is not None else cfg.release_width or cfg.grasp_width_open)
             hit = self._gripper_hits_cloud(X["place"], cloud, w)
             if hit is not None:
                 return Rejection(RejectReason.COLLISION, "place",

@@ -110,6 +110,12 @@ class FullStack:
 BOTTLE_GRASP_TIP_BACKOFF = 0.03
 
 
+#: Finger separation a bottle release opens to (``PlannerConfig.release_width``) [m]: the WSG fully
+#: open. Opened to the 9 cm of the pick's approach, 3 bottles of 250 (all splits, at f327d94) held
+#: without slipping and released within 1.2 cm and 1.2 degrees of a valid release leaned on a finger,
+#: were lifted by it on the retreat and toppled; released fully open, all three stood.
+BOTTLE_RELEASE_WIDTH = 0.107
+
 #: Bottle pick candidates still this far [m] off the middle of the points between the pads once
 #: centred are planned after the others (``SupervisorConfig.pick_off_center``).
 BOTTLE_PICK_OFF_CENTER = 0.005
@@ -117,10 +123,12 @@ BOTTLE_PICK_OFF_CENTER = 0.005
 
 def default_planner_config(task: str) -> PlannerConfig:
     """The planner settings of learned episodes of ``task``: those of the scripted episodes, and for
-    the bottle the pick candidates backed off the shoulder (``grasp_tip_backoff``)."""
+    the bottle the pick candidates backed off the shoulder (``grasp_tip_backoff``) and releases
+    opened fully (``release_width``)."""
     config = task_planner_config(task)
     if task == "bottle_on_tray":
-        config = dataclasses.replace(config, grasp_tip_backoff=BOTTLE_GRASP_TIP_BACKOFF)
+        config = dataclasses.replace(config, grasp_tip_backoff=BOTTLE_GRASP_TIP_BACKOFF,
+                                     release_width=BOTTLE_RELEASE_WIDTH)
     return config
 
 
