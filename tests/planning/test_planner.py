@@ -174,6 +174,23 @@ def test_place_with_world_approach_direction(fresh_planner, q_start):
         fresh_planner.plan_place(X_place, pick_q, approach_W=np.zeros(3))
 
 
+def test_a_place_opens_to_the_release_width(fresh_planner, q_start):
+    pick_q = fresh_planner.ik.solve(grasp(0.55, -0.2, 0.2), q_start).q
+    X_place = grasp(0.5, 0.15, 0.15)
+    config = fresh_planner.config
+    widths = []
+    try:
+        for release in (0.0, 0.1):
+            fresh_planner.config = dataclasses.replace(config, grasp_width_open=0.09, release_width=release)
+            widths.append(fresh_planner.plan_place(X_place, pick_q).gripper[-1].width)
+        widths.append(fresh_planner.plan_place(X_place, pick_q, opening=0.08).gripper[-1].width)  # given: it wins
+    finally:
+        fresh_planner.config = config
+    assert widths == pytest.approx([0.09, 0.1, 0.08])
+    with pytest.raises(ValueError, match="release_width"):
+        dataclasses.replace(config, release_width=0.2)
+
+
 def test_opening_is_commanded_and_validated(fresh_planner, q_start):
     plan = fresh_planner.plan_pick(grasp(0.6, -0.1, 0.1), q_start, opening=0.04)
     assert isinstance(plan, Plan)
