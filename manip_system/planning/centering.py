@@ -61,10 +61,7 @@ def center_along_pads(
     Returns:
         ``(X_WG shifted [4, 4], shift [m] along y_G)`` (the input pose and 0.0 when nothing is seen).
     """
-    X_WG = np.asarray(X_WG, dtype=np.float64)
-    xyz_W = np.asarray(xyz_W, dtype=np.float64).reshape(-1, 3)
-    R, p = X_WG[:3, :3], X_WG[:3, 3]
-    q = (xyz_W - p) @ R  # points in G at the unshifted pose
+    X_WG, R, p, q = _in_G(X_WG, xyz_W)  # q: the points in G at the unshifted pose
     near = (np.abs(q[:, 0]) < region.half_x) & (q[:, 2] >= region.z_range[0]) & (q[:, 2] <= region.z_range[1])
     q_y = q[near, 1]
     shift = 0.0
@@ -115,10 +112,7 @@ def back_off_tips(
         accepted as it is, when fewer than ``min_points`` points would lie between the pads, or when
         no distance up to ``max_back`` is accepted (an object that widens all along the pads).
     """
-    X_WG = np.asarray(X_WG, dtype=np.float64)
-    xyz_W = np.asarray(xyz_W, dtype=np.float64).reshape(-1, 3)
-    R, p = X_WG[:3, :3], X_WG[:3, 3]
-    q = (xyz_W - p) @ R
+    X_WG, R, p, q = _in_G(X_WG, xyz_W)
     q = q[(np.abs(q[:, 0]) < region.half_x) & (np.abs(q[:, 1]) < pad_half_y)]
     width, z = np.abs(q[:, 0]), q[:, 2]
     z_tip = region.z_range[1]
@@ -136,3 +130,10 @@ def back_off_tips(
             out[:3, 3] = p - back * R[:, 2]
             return out, float(back)
     return X_WG.copy(), 0.0
+
+
+def _in_G(X_WG: np.ndarray, xyz_W: np.ndarray):
+    """``(X_WG, R_WG, p_WG, xyz_G)``: the pose as float64 and the points ``xyz_W [N, 3]`` in G."""
+    X_WG = np.asarray(X_WG, dtype=np.float64)
+    R, p = X_WG[:3, :3], X_WG[:3, 3]
+    return X_WG, R, p, (np.asarray(xyz_W, dtype=np.float64).reshape(-1, 3) - p) @ R

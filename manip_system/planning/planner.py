@@ -124,11 +124,8 @@ class Planner:
         """``[K]`` how far [m] along y_G the grasps ``X_WG`` still lie from the middle of the points of
         ``xyz_W`` between their pads: the shift :func:`center_along_pads` would make without a bound
         (about 0 for a grasp :meth:`center_grasps` centred within its bound; 0 with no points)."""
-        X_WG = validate_poses(X_WG, "X_WG")
-        if xyz_W is None or len(xyz_W) == 0:
-            return np.zeros(len(X_WG))
-        region = self.pad_region(self.config.grasp_width_open if width is None else _as_width(width))
-        return np.array([center_along_pads(X, xyz_W, region, max_shift=np.inf)[1] for X in X_WG])
+        return self._refine_grasps(X_WG, xyz_W, width, np.inf,
+                                   lambda X, region, limit: center_along_pads(X, xyz_W, region, max_shift=limit))[1]
 
     def back_off_grasps(self, X_WG: np.ndarray, xyz_W: np.ndarray, width: float | None = None
                         ) -> tuple[np.ndarray, np.ndarray]:

@@ -545,9 +545,9 @@ class Supervisor(LeafSystem):
             order = None
             if cfg.pick_off_center is not None:
                 off = np.abs(self.planner.centering_residuals(proposals.X_WG, s.scene.xyz, self.opening))
-                order = np.argsort(off > cfg.pick_off_center, kind="stable")
-                s = self._info(s, pick_off_center=s.info.get("pick_off_center", []) + [
-                    np.flatnonzero(off > cfg.pick_off_center).tolist()])
+                late = off > cfg.pick_off_center
+                order = np.argsort(late, kind="stable")
+                s = self._info(s, pick_off_center=s.info.get("pick_off_center", []) + [np.flatnonzero(late).tolist()])
             q = np.asarray(self._q_cmd.Eval(context), dtype=float)
             out = self.planner.filter_candidates(proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
                                                  opening=self.opening, order=order)
