@@ -43,7 +43,9 @@ class PlannerConfig:
         use_trajopt: when straight segments and via poses are blocked, try one curved path from
             Drake's KinematicTrajectoryOptimization (fixtures only in the optimisation; then checked).
         try_flipped_place: when a place pose fails, try it turned 180° about z_G (the WSG's fingers
-            are interchangeable, so it is the same grasp).
+            are interchangeable, so it is the same grasp). The held object turns with the gripper,
+            so it is the same release only for an object symmetric about z_G (a bottle held by its
+            cap), not for a mug held by its rim.
         candidate_budget: wall-clock seconds one search over ranked candidates may spend; once
             spent, the remaining candidates are rejected as ``time_budget`` untried (the first is
             always tried). 0 (the default) disables it. Before ``ik_major_iterations`` capped the

@@ -379,6 +379,7 @@ class Planner:
         cloud: ObstacleCloud | None = None,
         opening: float | None = None,
         approach_W: np.ndarray | None = None,
+        preplace_offset: float | None = None,
     ) -> Plan | Rejection:
         """Plan transport, place, release (open) and retreat for the place pose ``X_WG`` of G.
 
@@ -394,16 +395,23 @@ class Planner:
                 ``config.grasp_width_open``); the fingers
                 are checked at this width throughout (conservative while closed on the object).
             approach_W: ``[3]`` world direction of the final placing motion (e.g. along a peg); the
-                pre-place pose is ``config.preplace_offset`` back along it. None: ``config.place_approach``.
+                pre-place pose is ``preplace_offset`` back along it. None: ``config.place_approach``.
+            preplace_offset: distance [m] of the pre-place pose back along ``approach_W`` (default
+                ``config.preplace_offset``).
 
         Returns:
             A :class:`Plan` or a typed :class:`Rejection`. When the pose fails and
             ``config.try_flipped_place`` is set, the same grasp turned 180° about z_G is tried (the plan's
             key poses then refer to the turned pose and ``info["flipped"]`` is True).
+
+        Raises:
+            ValueError: a bad pose, ``approach_W`` or ``preplace_offset``.
         """
         X_WG = validate_pose(X_WG)
+        if preplace_offset is not None and not (np.isfinite(preplace_offset) and preplace_offset > 0):
+            raise ValueError(f"preplace_offset must be > 0 [m], got {preplace_offset!r}")
         kw = dict(held_object_xyz_G=held_object_xyz_G, cloud_xyz_W=cloud_xyz_W, cloud=cloud, opening=opening,
-                  approach_W=approach_W)
+                  approach_W=approach_W, preplace_offset=preplace_offset)
         first = self._plan_place_once(X_WG, q_current, **kw)
         if isinstance(first, Plan) or not self.config.try_flipped_place:
             return first
@@ -429,6 +437,7 @@ class Planner:
         cloud: ObstacleCloud | None,
         opening: float | None,
         approach_W: np.ndarray | None,
+        preplace_offset: float | None = None,
     ) -> Plan | Rejection:
         t0 = time.perf_counter()
         X_WG = validate_pose(X_WG)
@@ -444,7 +453,8 @@ class Planner:
                 u = np.asarray(approach_W, dtype=np.float64).reshape(-1)
                 if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-9:
                     raise ValueError(f"approach_W must be a finite non-zero [3] vector, got {approach_W!r}")
-                X["preplace"] = translate_in_W(X["place"], -cfg.preplace_offset * u / np.linalg.norm(u))
+                offset = cfg.preplace_offset if preplace_offset is None else preplace_offset
+                X["preplace"] = translate_in_W(X["place"], -offset * u / np.linalg.norm(u))
             w = _as_width(opening if opening is not None else cfg.release_width or cfg.grasp_width_open)
             hit = self._gripper_hits_cloud(X["place"], cloud, w)
             if hit is not None:
@@ -497,10 +507,10 @@ class Planner:
         return self._assemble("place", keys, legs, actions, np.zeros((0, 3)), info)
 
     def held_inside_fixtures(self, X_WG: np.ndarray, approach_W: np.ndarray, held_xyz_G: np.ndarray,
-                             step: float = 0.005) -> int:
+                             step: float = 0.005, preplace_offset: float | None = None) -> int:
         """The most points of a held object's cloud inside a fixture at any pose of the final
-        placing motion to ``X_WG``: the gripper translated from ``config.preplace_offset`` back
-        along ``approach_W`` to ``X_WG``, every ``step`` metres.
+        placing motion to ``X_WG``: the gripper translated from ``preplace_offset`` (default
+        ``config.preplace_offset``) back along ``approach_W`` to ``X_WG``, every ``step`` metres.
 
         Unlike the planner's own held-object check (spheres of ``held_object_radius``, off within
         ``place_contact_zone`` of the place pose), this one tests the points themselves against
@@ -518,9 +528,10 @@ class Planner:
             return 0
         u = u / np.linalg.norm(u)
         p_W = held @ X_WG[:3, :3].T + X_WG[:3, 3]
-        n = int(np.ceil(self.config.preplace_offset / step)) + 1
+        offset = self.config.preplace_offset if preplace_offset is None else float(preplace_offset)
+        n = int(np.ceil(offset / step)) + 1
         return max(int(np.sum(self.model.fixture_distance(p_W - s * u) < 0.0))
-                   for s in np.linspace(0.0, self.config.preplace_offset, n))
+                   for s in np.linspace(0.0, offset, n))
 
     # -- candidates ------------------------------------------------------------------------
     def filter_candidates(

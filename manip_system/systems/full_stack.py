@@ -122,10 +122,14 @@ BOTTLE_PICK_OFF_CENTER = 0.005
 
 
 def default_planner_config(task: str) -> PlannerConfig:
-    """The planner settings of learned episodes of ``task``: those of the scripted episodes, and for
-    the bottle the pick candidates backed off the shoulder (``grasp_tip_backoff``) and releases
-    opened fully (``release_width``)."""
+    """The planner settings of learned episodes of ``task``: those of the scripted episodes, for the
+    mug no release turned 180 degrees about z_G (``try_flipped_place``: the WSG is symmetric about
+    z_G, a mug held by its rim is not, and turned so it would be let go about two radii away; at mug
+    all-combined seed 603 it was, 21 cm beside the peg), and for the bottle the pick candidates
+    backed off the shoulder (``grasp_tip_backoff``) and releases opened fully (``release_width``)."""
     config = task_planner_config(task)
+    if task == "mug_on_hanger":
+        config = dataclasses.replace(config, try_flipped_place=False)
     if task == "bottle_on_tray":
         config = dataclasses.replace(config, grasp_tip_backoff=BOTTLE_GRASP_TIP_BACKOFF,
                                      release_width=BOTTLE_RELEASE_WIDTH)
@@ -170,18 +174,31 @@ MUG_PLACE_SLIDES_M = (0.01, -0.01, 0.02, -0.02)
 #: at all 42 threaded.
 MUG_PLACE_THREAD_HOLE = True
 
+#: Mug releases on a peg are approached within this many degrees of the peg first
+#: (``SupervisorConfig.place_peg_cone_deg``): over the 250 learned mug episodes at c3bc1a7, 2 of the
+#: 9 threaded releases approached 60 degrees or more off the true peg axis placed the mug, 199 of
+#: the 205 within 10 degrees did.
+MUG_PLACE_PEG_CONE_DEG = 45.0
+
+#: A mug approach along the peg whose pre-place collides is planned again from this far back [m]
+#: (``SupervisorConfig.place_peg_preplace``): 4 of those 9 had left the peg's direction because the
+#: held mug, 10 cm back along it, still touched the peg's tip.
+MUG_PLACE_PEG_PREPLACE = 0.16
+
 
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
     for the mug the threading test on the way into a release (``place_max_inside``), releases
     from above first (``place_down_cone_deg``), releases that would run the peg through the body set
-    aside (``place_min_body_radii``) and slides along the peg after the turns (``place_slides_m``),
-    for the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
+    aside (``place_min_body_radii``), slides along the peg after the turns (``place_slides_m``) and
+    approaches along the peg first, from further back when the usual pre-place touches it
+    (``place_peg_cone_deg``, ``place_peg_preplace``), for the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
     left off the middle of the pads planned last (``pick_off_center``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,
                                 place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M,
-                                place_thread_hole=MUG_PLACE_THREAD_HOLE)
+                                place_thread_hole=MUG_PLACE_THREAD_HOLE, place_peg_cone_deg=MUG_PLACE_PEG_CONE_DEG,
+                                place_peg_preplace=MUG_PLACE_PEG_PREPLACE)
     return SupervisorConfig(place_seat=True, pick_off_center=BOTTLE_PICK_OFF_CENTER)
 
 

@@ -59,7 +59,7 @@ from manip_system.systems.held_body import (
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
-from manip_system.systems.release_turns import line_near, peg_axis, turned
+from manip_system.systems.release_turns import line_near, peg_axis, refine_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
 TIMING_KEYS = ("perception", "proposal", "planning", "execution")
@@ -141,6 +141,17 @@ class SupervisorConfig:
             all-combined mug splits at c86c1af, 24 of the 26 releases that missed the peg had been
             approached more than 35 degrees off the peg's true axis (median 75), the placed ones a
             median 19-24 degrees off.
+        place_peg_cone_deg: at a release where the held object meets a peg, approaches more than
+            this many degrees off the peg's direction are not tried until no candidate has a plan
+            with one inside it (the candidate is set aside, as for ``place_max_inside``); None (the
+            default) tries them in turn. A handle slides onto a peg only along it: over the 250
+            learned mug episodes at c3bc1a7, 199 of the 205 threaded releases approached within 10
+            degrees of the true peg axis placed the mug, 2 of the 9 approached 60 or more off it.
+        place_peg_preplace: at a release where the held object meets a peg, an approach along the
+            peg whose pre-place pose collides is planned again with the pre-place this far [m] back
+            along it (past the peg's tip); None (the default) does not. Of those 9 mug releases, 4
+            had been approached off the peg because the held mug, 10 cm back along the peg, still
+            touched its tip.
         place_max_inside: a place candidate (with the approach chosen for it) is set aside when more
             than this many points of the inspected grasp cloud lie inside a fixture at some pose of
             the final placing motion (:meth:`Planner.held_inside_fixtures`); the candidates set
@@ -205,6 +216,8 @@ class SupervisorConfig:
     place_slides_m: tuple[float, ...] = ()
     place_turn_candidates: int = 3
     place_along_peg: bool = True
+    place_peg_cone_deg: float | None = None
+    place_peg_preplace: float | None = None
     place_max_inside: int | None = None
     place_min_body_radii: float | None = None
     place_thread_hole: bool = False
@@ -229,6 +242,12 @@ class SupervisorConfig:
             raise ValueError(f"SupervisorConfig.place_min_body_radii must be > 0 or None, got {self.place_min_body_radii}")
         if self.pick_off_center is not None and not self.pick_off_center > 0:
             raise ValueError(f"SupervisorConfig.pick_off_center must be > 0 or None, got {self.pick_off_center}")
+        if self.place_peg_cone_deg is not None and not 0 < self.place_peg_cone_deg < 180:
+            raise ValueError(f"SupervisorConfig.place_peg_cone_deg must be in (0, 180) degrees or None, "
+                             f"got {self.place_peg_cone_deg}")
+        if self.place_peg_preplace is not None and not 0 < self.place_peg_preplace <= 0.5:
+            raise ValueError(f"SupervisorConfig.place_peg_preplace must be in (0, 0.5] m or None, "
+                             f"got {self.place_peg_preplace}")
         if self.place_max_inside is not None and not self.place_max_inside >= 0:
             raise ValueError(f"SupervisorConfig.place_max_inside must be >= 0 or None, got {self.place_max_inside}")
         if self.place_down_cone_deg is not None and not 0 < self.place_down_cone_deg <= 180:
@@ -341,22 +360,25 @@ class _PlaceSearch:
         self._done: dict = {}
         self._inside: dict = {}  # points inside the fixtures, per (pose, approach)
 
-    def plan(self, X_WG: np.ndarray, approach_W: np.ndarray, limit: int | None) -> tuple[Plan | Rejection, bool]:
-        """(plan or rejection, whether it is new: not a repeat of an earlier call's)."""
-        key = (np.round(X_WG, 9).tobytes(), np.round(approach_W, 9).tobytes())
+    def plan(self, X_WG: np.ndarray, approach_W: np.ndarray, limit: int | None,
+             preplace_offset: float | None = None) -> tuple[Plan | Rejection, bool]:
+        """(plan or rejection, whether it is new: not a repeat of an earlier call's); the pre-place
+        pose ``preplace_offset`` [m] back along ``approach_W`` (default: the planner's)."""
+        key = (np.round(X_WG, 9).tobytes(), np.round(approach_W, 9).tobytes(), preplace_offset)
         out = self._done.get(key)
         if out is not None and not (out.where == _SET_ASIDE and limit is None):
             return out, False
         if key not in self._inside:
             self._inside[key] = (None if self.grasp is None or len(self.grasp) == 0
-                                 else self.planner.held_inside_fixtures(X_WG, approach_W, self.grasp))
+                                 else self.planner.held_inside_fixtures(X_WG, approach_W, self.grasp,
+                                                                   preplace_offset=preplace_offset))
         inside = self._inside[key]
         if limit is not None and inside is not None and inside > limit:
             out = Rejection(RejectReason.COLLISION, _SET_ASIDE, f"{inside} points of the grasp cloud inside a "
                             f"fixture on the way in (more than {limit}); searched again last")
         else:
             out = self.planner.plan_place(X_WG, self.q_cmd, held_object_xyz_G=self.held, cloud=self.cloud,
-                                          approach_W=approach_W)
+                                          approach_W=approach_W, preplace_offset=preplace_offset)
             if isinstance(out, Plan):
                 out.info["held_inside"] = inside
         self._done[key] = out
@@ -670,7 +692,9 @@ class Supervisor(LeafSystem):
                            place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn,
                            place_slide_m=plan.info.get("slide_m"), place_thread_m=plan.info.get("thread_m"),
                            place_post_slide_m=plan.info.get("post_slide_m"),
-                           place_held_inside=plan.info.get("held_inside"), place_on_peg=plan.info.get("on_peg"))
+                           place_held_inside=plan.info.get("held_inside"), place_on_peg=plan.info.get("on_peg"),
+                           place_preplace_m=round(float(np.linalg.norm(plan.key_pose("place").X_WG[:3, 3]
+                                                                       - plan.key_pose("preplace").X_WG[:3, 3])), 4))
             return self._goto(s, P.EXECUTE_PLACE, t, proposals=proposals, plan=plan, plan_sent=t,
                               proposal_request=None)
 
@@ -772,17 +796,18 @@ class Supervisor(LeafSystem):
             if planner.budget_spent(t0):
                 break
             found, _ = self._plan_candidate(search, i, X, h, exact is not None, held, s, None, rejections,
-                                            hole=hole)
+                                            hole=hole, off_peg=True)
             if found is not None:
                 return found[0], i, found[1], rejections, found[2]
         return None, -1, np.zeros(3), rejections, 0.0
 
     def _plan_candidate(self, search: _PlaceSearch, i: int, X: np.ndarray, hint: np.ndarray | None, exact: bool,
                         held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list,
-                        body: Body | None = None, hole: Hole | None = None):
+                        body: Body | None = None, hole: Hole | None = None, off_peg: bool = False):
         """Search one place candidate (approaches, then turns): ``((plan, approach_W, turn) or None,
         whether it was set aside: a (pose, approach) for more than ``limit`` points inside a fixture,
-        or, with the held object's ``body`` (:func:`.held_body.fit_body`), the peg through it)``.
+        an approach off the peg it meets (``place_peg_cone_deg``, unless ``off_peg``), or, with the
+        held object's ``body`` (:func:`.held_body.fit_body`), the peg through it)``.
         With the handle's ``hole`` (:func:`.held_body.fit_hole`) and a peg met, the candidate is
         first threaded on the peg (:func:`.held_body.threaded`) and slid off the post
         (:meth:`_off_post`). Rejections of the candidate as proposed are appended to
@@ -794,10 +819,13 @@ class Supervisor(LeafSystem):
         if not exact and len(held) and (cfg.place_along_peg or hole is not None
                                         or (turnable and (cfg.place_turns_deg or cfg.place_slides_m))):
             axis = peg_axis(X, held, s.scene.xyz)
+            axis = None if axis is None else refine_axis(axis, s.scene.xyz)
         thread_m = post_m = 0.0
         was_threaded = False
         if hole is not None and not exact:
             peg = axis if axis is not None else line_near(X[:3, :3] @ hole.centre + X[:3, 3], s.scene.xyz)
+            if peg is not None and peg is not axis:
+                peg = refine_axis(peg, s.scene.xyz)
             if peg is not None and abs(float(X[:3, :3] @ hole.axis @ peg.direction)) >= _THREAD_MIN_COS:
                 X_thr = threaded(X, hole, peg.point, peg.direction)
                 thread_m = float(np.linalg.norm((X_thr[:3, :3] - X[:3, :3]) @ hole.centre + X_thr[:3, 3] - X[:3, 3]))
@@ -828,8 +856,15 @@ class Supervisor(LeafSystem):
                 approaches = [along] + (others[: cfg.num_approaches - 1] if moved else others)
             else:
                 approaches = self._approaches(X_t, s, h)
+            if along is not None and cfg.place_peg_cone_deg is not None and not off_peg and not exact:
+                inside = [u for u in approaches if float(u @ along) >= np.cos(np.radians(cfg.place_peg_cone_deg))]
+                aside |= len(inside) < len(approaches)
+                approaches = inside
             for u in approaches:
                 out, fresh = search.plan(X_t, u, limit)
+                if (isinstance(out, Rejection) and out.where == "preplace" and out.reason is RejectReason.COLLISION
+                        and cfg.place_peg_preplace is not None and along is not None and float(u @ along) > 0.999):
+                    out, _ = search.plan(X_t, u, limit, cfg.place_peg_preplace)
                 if isinstance(out, Plan):
                     out.info["on_peg"] = along is not None
                     out.info["slide_m"] = slide

@@ -172,6 +172,14 @@ def test_place_with_world_approach_direction(fresh_planner, q_start):
     np.testing.assert_allclose(pre[:3, 3], X_place[:3, 3] - fresh_planner.config.preplace_offset * u, atol=1e-12)
     with pytest.raises(ValueError, match="approach_W"):
         fresh_planner.plan_place(X_place, pick_q, approach_W=np.zeros(3))
+    # from further back along the same direction when asked (a handle threaded past a peg's tip)
+    far = fresh_planner.plan_place(X_place, pick_q, approach_W=u, preplace_offset=0.16)
+    assert isinstance(far, Plan), far
+    np.testing.assert_allclose(far.key_pose("preplace").X_WG[:3, 3], X_place[:3, 3] - 0.16 * u, atol=1e-12)
+    np.testing.assert_allclose(far.key_pose("place").X_WG, X_place, atol=1e-12)
+    for bad in (0.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="preplace_offset"):
+            fresh_planner.plan_place(X_place, pick_q, approach_W=u, preplace_offset=bad)
 
 
 def test_a_place_opens_to_the_release_width(fresh_planner, q_start):
@@ -224,6 +232,13 @@ def test_failed_place_pose_is_retried_turned_180(planner, q_start):
     X_got = planner.model.X_WG(plan.key_pose("place").q)
     np.testing.assert_allclose(X_got[:3, 0], -X[:3, 0], atol=3e-3)  # closing axis turned, same approach
     np.testing.assert_allclose(X_got[:3, 2], X[:3, 2], atol=3e-3)
+    # off (the learned mug's setting: a mug held by its rim turned with the gripper would be let go
+    # about two radii away), the rejection stands
+    calls.clear()
+    no_flip = OnlyFlipped(planner.model)
+    no_flip.config = dataclasses.replace(planner.config, try_flipped_place=False)
+    out = no_flip.plan_place(X, q_start, held_object_xyz_G=held)
+    assert isinstance(out, Rejection) and out.reason is RejectReason.JOINT_LIMIT and len(calls) == 1
 
 
 @pytest.mark.parametrize("first,second,reported", [

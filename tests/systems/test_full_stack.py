@@ -12,7 +12,7 @@ from _stubs import FixedProposer, GroundTruthPick
 
 from manip_system.sim.tasks import TASKS, sample_task_scenario
 from manip_system.systems import Outcome, Phase, build_full_stack, run_episode
-from manip_system.systems.full_stack import default_supervisor_config
+from manip_system.systems.full_stack import default_planner_config, default_supervisor_config
 from manip_system.viz.meshcat_draw import start_meshcat
 
 
@@ -177,3 +177,9 @@ def test_a_bottle_grasp_reaching_the_shoulder_is_backed_off():
     shoulder_top = bottle.z_neck_start
     assert tips_O - back[0] / 1000 < shoulder_top - 0.007  # where they were
     assert tips_O > shoulder_top - 0.005
+
+
+def test_only_the_bottle_is_let_go_turned_180_degrees_about_z_G():
+    """A bottle held by its cap turned with the WSG is the same release; a mug held by its rim is not."""
+    assert default_planner_config("bottle_on_tray").try_flipped_place
+    assert not default_planner_config("mug_on_hanger").try_flipped_place

@@ -129,7 +129,7 @@ def test_a_set_aside_release_is_still_turned_when_searched_again(stack, monkeypa
 
     X0 = _peg_release()
     calls = _fake_planner(monkeypatch, stack, accept_turn=30.0)
-    monkeypatch.setattr(stack.planner, "held_inside_fixtures", lambda X, u, held: 40 if np.allclose(X, X0) else 0)
+    monkeypatch.setattr(stack.planner, "held_inside_fixtures", lambda X, u, held, **kw: 40 if np.allclose(X, X0) else 0)
     monkeypatch.setattr(stack.supervisor, "config",
                         dataclasses.replace(stack.supervisor.config, place_max_inside=30))
     proposals = PoseProposals(X0[None], np.array([1.0]), "place", {})

@@ -13,7 +13,14 @@ from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.plans import Plan, Rejection
 from manip_system.systems import SupervisorConfig
-from manip_system.systems.release_turns import line_near, peg_axis, rotation_about, turned
+from manip_system.systems.release_turns import (
+    Axis,
+    line_near,
+    peg_axis,
+    refine_axis,
+    rotation_about,
+    turned,
+)
 from manip_system.systems.supervisor import SupervisorState
 
 RNG = np.random.default_rng(0)
@@ -84,6 +91,21 @@ def test_no_axis_on_a_flat_support_or_without_contact() -> None:
     assert len(block_G) and peg_axis(X, block_G, _peg_points(), min_surround=0.0) is not None
     assert peg_axis(X, block_G, _peg_points()) is None
     assert peg_axis(X, side, _peg_points()) is not None
+
+
+def test_an_axis_is_refitted_to_the_whole_peg() -> None:
+    """From a few points near the tip an axis 15 degrees off; refitted to the whole peg, within 2."""
+    peg = _peg_points()
+    tilt = rotation_about(np.array([0.0, 1.0, 0.0]), np.radians(15.0)) @ PEG_DIR
+    rough = Axis(PEG_ROOT + 0.09 * PEG_DIR + np.array([0.0, 0.0, 0.004]), -tilt, 20)
+    out = refine_axis(rough, peg)
+    assert np.degrees(np.arccos(abs(out.direction @ PEG_DIR))) < 2.0
+    assert out.direction @ rough.direction > 0  # the sign is kept
+    assert _line_distance(out.point) < 0.006 and out.num_points > 300
+    # far from any peg, or with nothing around it, it is returned as given
+    away = Axis(PEG_ROOT + np.array([0.0, 0.3, 0.0]), PEG_DIR, 20)
+    assert refine_axis(away, peg) is away
+    assert refine_axis(rough, np.zeros((0, 3))) is rough
 
 
 def test_turned_poses_rotate_about_the_axis() -> None:
@@ -205,9 +227,11 @@ def test_a_release_on_a_peg_is_approached_along_it_first(stack, monkeypatch) -> 
     plan, index, approach, _, turn = stack.supervisor._plan_place(context, _state(X0), proposals)
     assert isinstance(plan, Plan) and index == 0 and turn == 0.0 and len(approaches) == 1 and plan.info["on_peg"]
     assert abs(approach @ PEG_DIR) > 0.98 and approach[2] < 0, approach
-    # switched off, the demonstration's direction (the cone around it) comes first
+    # switched off (and the approaches off the peg not held back), the demonstration's direction
+    # (the cone around it) comes first
     approaches.clear()
-    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(stack.supervisor.config, place_along_peg=False))
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(stack.supervisor.config, place_along_peg=False,
+                                                                        place_peg_cone_deg=None))
     _, _, approach, _, _ = stack.supervisor._plan_place(context, _state(X0), proposals)
     assert approach @ hint > np.cos(np.radians(45.0)) and abs(approach @ PEG_DIR) < 0.7, approach
 
@@ -277,3 +301,75 @@ def test_the_line_beside_a_hole_is_found_without_contact() -> None:
     assert line_near(np.array([0.6, 0.1, 0.31]), floor) is None
     assert line_near(beside, _peg_points()[:10]) is None
     assert line_near(beside + [0.0, 0.5, 0.0], _peg_points()) is None
+
+
+def test_approaches_off_the_peg_wait_until_no_candidate_has_one_along_it(stack, monkeypatch) -> None:
+    """With ``place_peg_cone_deg``, a release on the peg whose only plan comes from 90 degrees off
+    the peg is set aside while another has a plan along it; alone, it is planned last all the same."""
+    X0 = _release()
+    X1 = X0.copy()
+    X1[:3, 3] += 0.01 * PEG_DIR  # 1 cm further along the same peg
+    calls = []
+
+    def plan_place(X_WG, q_current, approach_W=None, **kw):
+        which = int(np.linalg.norm(X_WG[:3, 3] - X1[:3, 3]) < np.linalg.norm(X_WG[:3, 3] - X0[:3, 3]))
+        u = np.asarray(approach_W, dtype=float)
+        on_peg = abs(u @ PEG_DIR) > 0.95
+        calls.append((which, on_peg))
+        if (which == 0 and not on_peg) or (which == 1 and on_peg):
+            return Plan("place", (), (), (), 1.0)
+        return Rejection(RejectReason.PATH_BLOCKED, "transport", "blocked on the way")
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    usual = [np.array([0.0, 1.0, 0.0]), -PEG_DIR]
+    monkeypatch.setattr(stack.supervisor, "_approaches", lambda X, s, h: list(usual))
+    config = stack.supervisor.config
+    assert config.place_peg_cone_deg == 45.0  # the mug's default
+    both = PoseProposals(np.stack([X0, X1]), np.array([1.0, 0.5]), "place", {})
+    plan, index, approach, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), both)
+    assert isinstance(plan, Plan) and index == 1 and abs(approach @ PEG_DIR) > 0.98
+    assert calls == [(0, True), (1, True)]  # the off-peg approach of the first was not tried
+    calls.clear()
+    plan, index, approach, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), PoseProposals(X0[None], np.array([1.0]), "place", {}))
+    assert isinstance(plan, Plan) and index == 0 and approach @ usual[0] > 0.999
+    assert calls == [(0, True), (0, False)]
+    # without the cone, the first candidate's off-peg approach comes before the second candidate
+    calls.clear()
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(config, place_peg_cone_deg=None))
+    plan, index, approach, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), both)
+    assert isinstance(plan, Plan) and index == 0 and calls == [(0, True), (0, False)]
+
+
+def test_an_approach_along_the_peg_that_collides_at_preplace_is_planned_from_further_back(stack, monkeypatch) -> None:
+    X0 = _release()
+    offsets = []
+
+    def plan_place(X_WG, q_current, approach_W=None, preplace_offset=None, **kw):
+        offsets.append((preplace_offset, abs(np.asarray(approach_W) @ PEG_DIR) > 0.98))
+        if preplace_offset is None:
+            return Rejection(RejectReason.COLLISION, "preplace",
+                             "every IK solution collides (held_fixture: held_object vs fixture (distance -6.3 mm))")
+        return Plan("place", (), (), (), 1.0)
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    proposals = PoseProposals(X0[None], np.array([1.0]), "place", {})
+    plan, index, approach, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert isinstance(plan, Plan) and index == 0 and abs(approach @ PEG_DIR) > 0.98
+    assert offsets == [(None, True), (stack.supervisor.config.place_peg_preplace, True)]
+    assert stack.supervisor.config.place_peg_preplace == pytest.approx(0.16)
+    # switched off: no second try along the peg
+    offsets.clear()
+    monkeypatch.setattr(stack.supervisor, "config",
+                        dataclasses.replace(stack.supervisor.config, place_peg_preplace=None))
+    stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert offsets and all(o is None for o, _ in offsets)
+
+
+def test_the_peg_settings_are_checked() -> None:
+    assert SupervisorConfig().place_peg_cone_deg is None and SupervisorConfig().place_peg_preplace is None
+    for bad in (0.0, 180.0, -5.0):
+        with pytest.raises(ValueError, match="place_peg_cone_deg"):
+            SupervisorConfig(place_peg_cone_deg=bad)
+    for bad in (0.0, 0.6):
+        with pytest.raises(ValueError, match="place_peg_preplace"):
+            SupervisorConfig(place_peg_preplace=bad)
