@@ -61,6 +61,11 @@ class PlannerConfig:
             what lies between the pads (a bottle's shoulder under its cap) are backed off along -z_G by
             at most this much [m] (:func:`~manip_system.planning.centering.back_off_tips`,
             :meth:`Planner.back_off_grasps`); 0 (the default) disables it.
+        place_lead_in: with a given placing direction (``Planner.plan_place(approach_W=...)``), the
+            transport first tries to reach the pre-place along that direction, from this much [m]
+            further back, before the usual transit straight to it (0, the default: the usual transit
+            only). Traced, a learned mug (default seed 512) reached its pre-place 10 cm back along
+            the peg from the side, and its handle caught the peg's tip on the way.
         seed: seed of the random IK seeds.
     """
 
@@ -91,6 +96,7 @@ class PlannerConfig:
     grasp_centering: float = 0.02
     grasp_tip_backoff: float = 0.0
     release_width: float = 0.0
+    place_lead_in: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -104,7 +110,7 @@ class PlannerConfig:
         non_negative = (
             "pregrasp_offset", "lift_height", "preplace_offset", "retreat_offset", "min_distance",
             "cloud_margin", "grasp_width_closed", "gripper_dwell", "lift_contact_zone", "place_contact_zone",
-            "candidate_budget", "grasp_centering", "grasp_tip_backoff", "release_width",
+            "candidate_budget", "grasp_centering", "grasp_tip_backoff", "release_width", "place_lead_in",
         )
         for name in non_negative:
             if not getattr(self, name) >= 0:

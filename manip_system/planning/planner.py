@@ -468,7 +468,11 @@ class Planner:
                 return pre
             u = X["place"][:3, 3] - X["preplace"][:3, 3]
             further = [translate_in_W(X["preplace"], -k * u) for k in (1.0, 2.0)]
-            transport = self._transit("transport", q0, pre.q, cloud, goal_vias=tuple(further), width=w)
+            transport = None
+            if approach_W is not None and cfg.place_lead_in > 0:
+                transport = self._lead_in(q0, pre.q, X["preplace"], u, cloud, w)
+            if transport is None:
+                transport = self._transit("transport", q0, pre.q, cloud, goal_vias=tuple(further), width=w)
             if isinstance(transport, Rejection):
                 return transport
             down = self._segment_check("place", np.stack([pre.q, place.q]), cloud, width=w,
@@ -505,6 +509,21 @@ class Planner:
         actions = [(None, cfg.grasp_width_closed, cfg.grip_force), ("place", w, cfg.grip_force)]
         info = {"planning_seconds": time.perf_counter() - t0, "num_transit_legs": len(transport)}
         return self._assemble("place", keys, legs, actions, np.zeros((0, 3)), info)
+
+    def _lead_in(self, q0: np.ndarray, q_pre: np.ndarray, X_pre: np.ndarray, u: np.ndarray, cloud,
+                 width: float) -> list | None:
+        """Transport legs ending ``config.place_lead_in`` back along ``u`` (the placing motion) from
+        the pre-place ``X_pre`` and then along it to ``q_pre``, or None when that pose has no IK
+        solution or its legs collide."""
+        X_lead = translate_in_W(X_pre, -self.config.place_lead_in * u / np.linalg.norm(u))
+        lead = self._ik("transport", X_lead, q_pre, cloud, width=width)
+        if isinstance(lead, Rejection):
+            return None
+        last = self._segment_check("transport", np.stack([lead.q, q_pre]), cloud, width=width)
+        if isinstance(last, Rejection):
+            return None
+        legs = self._transit("transport", q0, lead.q, cloud, width=width)
+        return None if isinstance(legs, Rejection) else legs + [(np.stack([lead.q, q_pre]), last)]
 
     def held_inside_fixtures(self, X_WG: np.ndarray, approach_W: np.ndarray, held_xyz_G: np.ndarray,
                              step: float = 0.005, preplace_offset: float | None = None) -> int:

@@ -14,6 +14,7 @@ from manip_system.planning.collision import ObstacleCloud
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.limits import iiwa14_limits
 from manip_system.planning.paths import densify
+from manip_system.planning.planner import Planner
 from manip_system.planning.plans import Plan
 
 OBJECT_CENTRE = np.array([0.55, -0.15, 0.04])
@@ -180,6 +181,28 @@ def test_place_with_world_approach_direction(fresh_planner, q_start):
     for bad in (0.0, -0.1, float("nan")):
         with pytest.raises(ValueError, match="preplace_offset"):
             fresh_planner.plan_place(X_place, pick_q, approach_W=u, preplace_offset=bad)
+
+
+def test_a_place_can_lead_in_along_its_approach(fresh_planner, q_start):
+    """With ``place_lead_in``, the transport's last leg runs along the placing direction from 5 cm
+    further back into the pre-place, in a straight line within a few millimetres."""
+    pick_q = fresh_planner.ik.solve(grasp(0.55, -0.2, 0.2), q_start).q
+    X_place = grasp(0.5, 0.15, 0.15)
+    u = np.array([1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    lead = Planner(fresh_planner.model)
+    lead.config = dataclasses.replace(fresh_planner.config, place_lead_in=0.05)
+    plan = lead.plan_place(X_place, pick_q, approach_W=u)
+    assert isinstance(plan, Plan), plan
+    last = [seg for seg in plan.segments if seg.name == "transport"][-1]
+    X_pre = plan.key_pose("preplace").X_WG
+    q_path = last.path.sample(np.linspace(0.0, last.path.duration, 21))[0]
+    p = np.stack([fresh_planner.model.X_WG(q)[:3, 3] for q in q_path])
+    np.testing.assert_allclose(p[0], X_pre[:3, 3] - 0.05 * u, atol=1e-3)
+    np.testing.assert_allclose(p[-1], X_pre[:3, 3], atol=1e-3)
+    off = p - p[0]
+    assert np.max(np.linalg.norm(off - np.outer(off @ u, u), axis=1)) < 0.005  # along u throughout
+    with pytest.raises(ValueError, match="place_lead_in"):
+        dataclasses.replace(fresh_planner.config, place_lead_in=-0.01)
 
 
 def test_a_place_opens_to_the_release_width(fresh_planner, q_start):
