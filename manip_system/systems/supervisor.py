@@ -857,7 +857,8 @@ class Supervisor(LeafSystem):
             else:
                 approaches = self._approaches(X_t, s, h)
             if along is not None and cfg.place_peg_cone_deg is not None and not off_peg and not exact:
-                inside = [u for u in approaches if float(u @ along) >= np.cos(np.radians(cfg.place_peg_cone_deg))]
+                cos_cone = np.cos(np.radians(cfg.place_peg_cone_deg))
+                inside = [u for u in approaches if float(u @ along) >= cos_cone]
                 aside |= len(inside) < len(approaches)
                 approaches = inside
             for u in approaches:
