@@ -121,15 +121,24 @@ BOTTLE_RELEASE_WIDTH = 0.107
 BOTTLE_PICK_OFF_CENTER = 0.005
 
 
+#: How much further back along the placing motion [m] a mug's transport first tries to reach its pre-place from
+#: (``PlannerConfig.place_lead_in``). Traced, a learned mug (default seed 512) reached its pre-place
+#: from the side and its handle caught the peg's tip. With 5 cm, against c2b4fda on the same seeds
+#: (50 a split): default 50/50 (+1/-0), unseen instances 43/50 (+3/-0), unseen poses 50/50 and
+#: unseen clutter 50/50 (unchanged), all combined 39/50 (+1/-0).
+MUG_PLACE_LEAD_IN = 0.05
+
+
 def default_planner_config(task: str) -> PlannerConfig:
     """The planner settings of learned episodes of ``task``: those of the scripted episodes, for the
     mug no release turned 180 degrees about z_G (``try_flipped_place``: the WSG is symmetric about
     z_G, a mug held by its rim is not, and turned so it would be let go about two radii away; at mug
-    all-combined seed 603 it was, 21 cm beside the peg), and for the bottle the pick candidates
+    all-combined seed 603 it was, 21 cm beside the peg) and the pre-place reached along the peg
+    (``place_lead_in``, :data:`MUG_PLACE_LEAD_IN`), and for the bottle the pick candidates
     backed off the shoulder (``grasp_tip_backoff``) and releases opened fully (``release_width``)."""
     config = task_planner_config(task)
     if task == "mug_on_hanger":
-        config = dataclasses.replace(config, try_flipped_place=False)
+        config = dataclasses.replace(config, try_flipped_place=False, place_lead_in=MUG_PLACE_LEAD_IN)
     if task == "bottle_on_tray":
         config = dataclasses.replace(config, grasp_tip_backoff=BOTTLE_GRASP_TIP_BACKOFF,
                                      release_width=BOTTLE_RELEASE_WIDTH)

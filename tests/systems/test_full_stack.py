@@ -183,3 +183,9 @@ def test_only_the_bottle_is_let_go_turned_180_degrees_about_z_G():
     """A bottle held by its cap turned with the WSG is the same release; a mug held by its rim is not."""
     assert default_planner_config("bottle_on_tray").try_flipped_place
     assert not default_planner_config("mug_on_hanger").try_flipped_place
+
+
+def test_only_the_mug_reaches_its_pre_place_along_the_placing_motion():
+    """The mug's handle meets the peg's tip when it comes to the pre-place from the side."""
+    assert default_planner_config("mug_on_hanger").place_lead_in == pytest.approx(0.05)
+    assert default_planner_config("bottle_on_tray").place_lead_in == 0.0
