@@ -36,6 +36,7 @@ class RejectReason(enum.Enum):
     TIMING_FAILED = "timing_failed"
     TIME_BUDGET = "time_budget"  #: not tried: the candidate budget was spent on earlier ones
     UNLIKE_DEMOS = "unlike_demonstrations"  #: not tried: the proposal looks unlike every demonstration
+    NO_FIXTURE = "no_fixture"  #: planned, not executed: the held object would be let go touching no fixture
 
 
 @dataclass(frozen=True)

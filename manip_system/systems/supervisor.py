@@ -12,7 +12,8 @@ which no candidate had a plan, is retried with a new observation and new proposa
 (``max_grasp_attempts``); losing the object later ends with GRASP_LOST.
 When no place candidate has a plan (the grasp taken may leave every release out of the arm's reach),
 the object is put back where it was picked and picked again, away from that grasp (``max_regrasps``):
-EXECUTE_PLACE then returns to OBSERVE_PICK instead of DONE.
+EXECUTE_PLACE then returns to OBSERVE_PICK instead of DONE. With ``place_need_peg``, so is it when
+the only releases with a plan let the held object go meeting no peg.
 Before planning, candidates whose grasp cloud would reach below the table (``floor_z``) are
 skipped, from a pool larger than the K planned, and pick candidates are centered along the finger
 pads on the observed points between them (``Planner.center_grasps``), then backed off where
@@ -152,6 +153,13 @@ class SupervisorConfig:
             along it (past the peg's tip); None (the default) does not. Of those 9 mug releases, 4
             had been approached off the peg because the held mug, 10 cm back along the peg, still
             touched its tip.
+        place_need_peg: a release at which the held object meets no peg (none found in the scene
+            cloud by its hole or along it) is planned only after every other candidate has been
+            searched, and, while a regrasp is left (``max_regrasps``), not executed: the object is
+            put back and picked again, as when no candidate has a plan. False (the default) plans
+            candidates in order whatever they meet. A mug let go with no peg through its handle
+            mostly falls: of the 10 such releases of the 250 learned mug episodes at e278d0e, 2
+            hung.
         place_max_inside: a place candidate (with the approach chosen for it) is set aside when more
             than this many points of the inspected grasp cloud lie inside a fixture at some pose of
             the final placing motion (:meth:`Planner.held_inside_fixtures`); the candidates set
@@ -218,6 +226,7 @@ class SupervisorConfig:
     place_along_peg: bool = True
     place_peg_cone_deg: float | None = None
     place_peg_preplace: float | None = None
+    place_need_peg: bool = False
     place_max_inside: int | None = None
     place_min_body_radii: float | None = None
     place_thread_hole: bool = False
@@ -674,6 +683,11 @@ class Supervisor(LeafSystem):
             s = self._add_time(s, "planning", time.perf_counter() - t0)
             s = self._info(s, place_rejections=[r.describe() for r in rejections],
                            place_template_energy=proposals.info.get("template_energy"))
+            refused = self._refused_off_peg(plan, index, s)
+            if refused is not None:
+                rejections = [*rejections, refused]
+                s = self._info(s, place_rejections=[r.describe() for r in rejections])
+                plan = None
             if plan is None:
                 reason = f"no place candidate of {len(proposals)} had a plan: {_describe(tuple(rejections))}"
                 if s.regrasps >= cfg.max_regrasps:
@@ -746,7 +760,8 @@ class Supervisor(LeafSystem):
         A (pose, approach) whose held object would run into a fixture (``place_max_inside``) is set
         aside; when no candidate has a plan without those, the candidates with one set aside are
         searched again, in order, with them allowed. Candidates marked ``info["from_above"]`` are
-        searched before the others (each group in rank order)."""
+        searched before the others (each group in rank order). With ``place_need_peg``, a plan at
+        which the held object meets no peg is returned only when no other candidate has one."""
         planner, cfg = self.planner, self.config
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
@@ -772,6 +787,7 @@ class Supervisor(LeafSystem):
         hole = fit_hole(s.grasp.xyz, fitted) if cfg.place_thread_hole and fitted is not None else None
         body = fitted if cfg.place_min_body_radii is not None else None
         rejections, tried, set_aside = [], False, []
+        off_peg = None  # with ``place_need_peg``: the first plan meeting no peg, returned when nothing else has one
         # releases from above first (``place_down_cone_deg``), each group in rank order
         above = proposals.info.get("from_above")
         order = list(range(len(proposals))) if above is None else sorted(range(len(proposals)), key=lambda j: not above[j])
@@ -788,7 +804,9 @@ class Supervisor(LeafSystem):
             h = None if hint is None else hint[i]
             found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections, body,
                                                 hole)
-            if found is not None:
+            if found is not None and cfg.place_need_peg and found[0].info.get("on_peg") is False:
+                off_peg = off_peg or (found, i)
+            elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
             if aside:
                 set_aside.append((i, X, h))
@@ -797,9 +815,24 @@ class Supervisor(LeafSystem):
                 break
             found, _ = self._plan_candidate(search, i, X, h, exact is not None, held, s, None, rejections,
                                             hole=hole, off_peg=True)
-            if found is not None:
+            if found is not None and cfg.place_need_peg and found[0].info.get("on_peg") is False:
+                off_peg = off_peg or (found, i)
+            elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
+        if off_peg is not None:
+            (plan, u, turn), i = off_peg
+            return plan, i, u, rejections, turn
         return None, -1, np.zeros(3), rejections, 0.0
+
+    def _refused_off_peg(self, plan: Plan | None, index: int, s: SupervisorState) -> Rejection | None:
+        """Why ``plan`` is not executed (``place_need_peg``: it lets the held object go meeting no
+        peg while a regrasp is left), or None."""
+        cfg = self.config
+        if plan is None or not cfg.place_need_peg or plan.info.get("on_peg") is not False \
+                or s.regrasps >= cfg.max_regrasps:
+            return None
+        return Rejection(RejectReason.NO_FIXTURE, "place", "the held object meets no peg at the only "
+                         "releases with a plan", None, index)
 
     def _plan_candidate(self, search: _PlaceSearch, i: int, X: np.ndarray, hint: np.ndarray | None, exact: bool,
                         held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list,

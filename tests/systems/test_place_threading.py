@@ -85,8 +85,9 @@ def _accept_all(monkeypatch, stack) -> list[float]:
 def _plan(stack, monkeypatch, heights_above_table, limit):
     X = np.stack([_release(stack, h) for h in heights_above_table])
     proposals = PoseProposals(X, np.linspace(1.0, 0.5, len(X)), "place", {})
+    # these releases meet no peg (a cluster on the table): the order tested is the threading test's alone
     monkeypatch.setattr(stack.supervisor, "config",
-                        dataclasses.replace(stack.supervisor.config, place_max_inside=limit))
+                        dataclasses.replace(stack.supervisor.config, place_max_inside=limit, place_need_peg=False))
     context = stack.supervisor.GetMyContextFromRoot(stack.context)
     return stack.supervisor._plan_place(context, _state(CLUSTER_G), proposals)
 

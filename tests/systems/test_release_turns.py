@@ -373,3 +373,39 @@ def test_the_peg_settings_are_checked() -> None:
     for bad in (0.0, 0.6):
         with pytest.raises(ValueError, match="place_peg_preplace"):
             SupervisorConfig(place_peg_preplace=bad)
+
+
+def test_a_release_that_meets_no_peg_is_planned_last_and_refused_while_a_regrasp_is_left(stack, monkeypatch) -> None:
+    """With ``place_need_peg`` (the mug's), a first-ranked release 40 cm off the peg (the held ring
+    meets no scene point there) is passed over for the second, on the peg; alone, it is returned,
+    marked off the peg, and refused only while a regrasp is left."""
+    assert stack.supervisor.config.place_need_peg and not SupervisorConfig().place_need_peg
+    X0 = _release()
+    X_far = X0.copy()
+    X_far[:3, 3] += [0.0, 0.4, 0.0]
+    planned = []
+
+    def plan_place(X_WG, q_current, **kw):
+        planned.append(round(float(X_WG[1, 3] - X0[1, 3]), 3))
+        return Plan("place", (), (), (), 1.0)
+
+    monkeypatch.setattr(stack.planner, "plan_place", plan_place)
+    config = dataclasses.replace(stack.supervisor.config, place_max_inside=None)
+    monkeypatch.setattr(stack.supervisor, "config", config)
+    both = PoseProposals(np.stack([X_far, X0]), np.array([1.0, 0.5]), "place", {})
+    plan, index, _, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), both)
+    assert index == 1 and plan.info["on_peg"] is True
+    assert planned == [0.4, 0.0]  # the far one was planned, and kept back
+    alone = PoseProposals(X_far[None], np.array([1.0]), "place", {})
+    plan, index, _, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), alone)
+    assert index == 0 and plan.info["on_peg"] is False
+    refused = stack.supervisor._refused_off_peg(plan, index, _state(X0))
+    assert refused is not None and refused.reason is RejectReason.NO_FIXTURE and refused.index == 0
+    last_grasp = dataclasses.replace(_state(X0), regrasps=config.max_regrasps)
+    assert stack.supervisor._refused_off_peg(plan, index, last_grasp) is None
+    on_peg = stack.supervisor._plan_place(_sup_context(stack), _state(X0), both)[0]
+    assert stack.supervisor._refused_off_peg(on_peg, 1, _state(X0)) is None
+    # off: the first-ranked release is the plan, and nothing is refused
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(config, place_need_peg=False))
+    plan, index, _, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), both)
+    assert index == 0 and stack.supervisor._refused_off_peg(plan, index, _state(X0)) is None
