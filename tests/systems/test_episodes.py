@@ -31,8 +31,10 @@ def _gt_stack(task: str, seed: int, hint: bool | str = True):
     place = GroundTruthPlace(hint is True, cone_hint_deg=15.0 if hint == "cone" else None,
                              decoy_height=0.2 if task == "bottle_on_tray" else None)
     # With the cone hint, the test is of the search around it: the release is not threaded (threaded,
-    # it would meet the peg beside its hole and be approached along the peg first).
-    config = dataclasses.replace(default_supervisor_config(task), place_thread_hole=False) if hint == "cone" else None
+    # it would meet the peg beside its hole and be approached along the peg first); unthreaded, it
+    # meets no peg in the clouds, so it is not held back for one (``place_need_peg``) either.
+    config = (dataclasses.replace(default_supervisor_config(task), place_thread_hole=False, place_need_peg=False)
+              if hint == "cone" else None)
     stack = build_full_stack(sample_task_scenario(task, seed), pick_proposer=pick, place_proposer=place,
                              num_candidates=6, supervisor_config=config)
     pick.stack = place.stack = stack
