@@ -787,7 +787,11 @@ class Supervisor(LeafSystem):
         hole = fit_hole(s.grasp.xyz, fitted) if cfg.place_thread_hole and fitted is not None else None
         body = fitted if cfg.place_min_body_radii is not None else None
         rejections, tried, set_aside = [], False, []
-        off_peg = None  # with ``place_need_peg``: the first plan meeting no peg, returned when nothing else has one
+        no_peg = None  # with ``place_need_peg``: the first plan meeting no peg, returned when nothing else has one
+
+        def kept_back(found) -> bool:
+            return cfg.place_need_peg and found[0].info.get("on_peg") is False
+
         # releases from above first (``place_down_cone_deg``), each group in rank order
         above = proposals.info.get("from_above")
         order = list(range(len(proposals))) if above is None else sorted(range(len(proposals)), key=lambda j: not above[j])
@@ -804,8 +808,8 @@ class Supervisor(LeafSystem):
             h = None if hint is None else hint[i]
             found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections, body,
                                                 hole)
-            if found is not None and cfg.place_need_peg and found[0].info.get("on_peg") is False:
-                off_peg = off_peg or (found, i)
+            if found is not None and kept_back(found):
+                no_peg = no_peg or (found, i)
             elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
             if aside:
@@ -815,12 +819,12 @@ class Supervisor(LeafSystem):
                 break
             found, _ = self._plan_candidate(search, i, X, h, exact is not None, held, s, None, rejections,
                                             hole=hole, off_peg=True)
-            if found is not None and cfg.place_need_peg and found[0].info.get("on_peg") is False:
-                off_peg = off_peg or (found, i)
+            if found is not None and kept_back(found):
+                no_peg = no_peg or (found, i)
             elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
-        if off_peg is not None:
-            (plan, u, turn), i = off_peg
+        if no_peg is not None:
+            (plan, u, turn), i = no_peg
             return plan, i, u, rejections, turn
         return None, -1, np.zeros(3), rejections, 0.0
 
