@@ -121,8 +121,8 @@ BOTTLE_RELEASE_WIDTH = 0.107
 BOTTLE_PICK_OFF_CENTER = 0.005
 
 
-#: How much further back along the placing motion [m] a mug's transport first tries to reach its pre-place from
-#: (``PlannerConfig.place_lead_in``). Traced, a learned mug (default seed 512) reached its pre-place
+#: How much further back along the placing motion [m] a mug's transport first tries to reach its
+#: pre-place from (``PlannerConfig.place_lead_in``). Traced, a learned mug (default seed 512) reached its pre-place
 #: from the side and its handle caught the peg's tip. With 5 cm, against c2b4fda on the same seeds
 #: (50 a split): default 50/50 (+1/-0), unseen instances 43/50 (+3/-0), unseen poses 50/50 and
 #: unseen clutter 50/50 (unchanged), all combined 39/50 (+1/-0).
@@ -203,7 +203,8 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     approaches along the peg first, from further back when the usual pre-place touches it
     (``place_peg_cone_deg``, ``place_peg_preplace``) and releases that meet no peg planned last
     and not let go while a regrasp is left (``place_need_peg``: at e278d0e, on the 10 learned mug
-    episodes of 250 that let go of one, 4 gained, 717, 723, 618, 641, and 2 lost, 725, 730), for the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
+    episodes of 250 that let go of one, 4 gained, 717, 723, 618, 641, and 2 lost, 725, 730), for
+    the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
     left off the middle of the pads planned last (``pick_off_center``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,

@@ -681,13 +681,11 @@ class Supervisor(LeafSystem):
             t0 = time.perf_counter()
             plan, index, approach, rejections, turn = self._plan_place(context, s, proposals)
             s = self._add_time(s, "planning", time.perf_counter() - t0)
-            s = self._info(s, place_rejections=[r.describe() for r in rejections],
-                           place_template_energy=proposals.info.get("template_energy"))
             refused = self._refused_off_peg(plan, index, s)
             if refused is not None:
-                rejections = [*rejections, refused]
-                s = self._info(s, place_rejections=[r.describe() for r in rejections])
-                plan = None
+                rejections, plan = [*rejections, refused], None
+            s = self._info(s, place_rejections=[r.describe() for r in rejections],
+                           place_template_energy=proposals.info.get("template_energy"))
             if plan is None:
                 reason = f"no place candidate of {len(proposals)} had a plan: {_describe(tuple(rejections))}"
                 if s.regrasps >= cfg.max_regrasps:
@@ -788,10 +786,6 @@ class Supervisor(LeafSystem):
         body = fitted if cfg.place_min_body_radii is not None else None
         rejections, tried, set_aside = [], False, []
         no_peg = None  # with ``place_need_peg``: the first plan meeting no peg, returned when nothing else has one
-
-        def kept_back(found) -> bool:
-            return cfg.place_need_peg and found[0].info.get("on_peg") is False
-
         # releases from above first (``place_down_cone_deg``), each group in rank order
         above = proposals.info.get("from_above")
         order = list(range(len(proposals))) if above is None else sorted(range(len(proposals)), key=lambda j: not above[j])
@@ -808,7 +802,7 @@ class Supervisor(LeafSystem):
             h = None if hint is None else hint[i]
             found, aside = self._plan_candidate(search, i, X, h, exact is not None, held, s, limit, rejections, body,
                                                 hole)
-            if found is not None and kept_back(found):
+            if found is not None and self._needs_a_peg(found[0]):
                 no_peg = no_peg or (found, i)
             elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
@@ -819,7 +813,7 @@ class Supervisor(LeafSystem):
                 break
             found, _ = self._plan_candidate(search, i, X, h, exact is not None, held, s, None, rejections,
                                             hole=hole, off_peg=True)
-            if found is not None and kept_back(found):
+            if found is not None and self._needs_a_peg(found[0]):
                 no_peg = no_peg or (found, i)
             elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
@@ -828,12 +822,14 @@ class Supervisor(LeafSystem):
             return plan, i, u, rejections, turn
         return None, -1, np.zeros(3), rejections, 0.0
 
+    def _needs_a_peg(self, plan: Plan) -> bool:
+        """Whether ``plan`` lets the held object go meeting no peg with ``place_need_peg`` set."""
+        return self.config.place_need_peg and plan.info.get("on_peg") is False
+
     def _refused_off_peg(self, plan: Plan | None, index: int, s: SupervisorState) -> Rejection | None:
         """Why ``plan`` is not executed (``place_need_peg``: it lets the held object go meeting no
         peg while a regrasp is left), or None."""
-        cfg = self.config
-        if plan is None or not cfg.place_need_peg or plan.info.get("on_peg") is not False \
-                or s.regrasps >= cfg.max_regrasps:
+        if plan is None or not self._needs_a_peg(plan) or s.regrasps >= self.config.max_regrasps:
             return None
         return Rejection(RejectReason.NO_FIXTURE, "place", "the held object meets no peg at the only "
                          "releases with a plan", None, index)
