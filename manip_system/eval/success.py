@@ -63,15 +63,22 @@ def lifted_and_held(
     *,
     min_lift: float,
     max_slip: float = 0.01,
+    held_s: float | None = None,
+    min_hold: float = 0.0,
 ) -> Check:
-    """Pick criterion: the object rose ``min_lift`` and moved < ``max_slip`` relative to G."""
+    """Pick criterion: the object rose ``min_lift`` and moved < ``max_slip`` relative to G over a
+    hold of ``held_s`` seconds (when given) of at least ``min_hold``."""
     lift = float(X_WO_now[2, 3] - X_WO_start[2, 3])
     slip = float(np.linalg.norm(X_GO_now[:3, 3] - X_GO_grasp[:3, 3]))
     values = {"lift_m": lift, "slip_m": slip}
+    if held_s is not None:
+        values["held_s"] = round(float(held_s), 3)
     if lift < min_lift:
         return Check(False, f"object lifted {lift * 100:.1f} cm < {min_lift * 100:.0f} cm", values)
     if slip > max_slip:
         return Check(False, f"object slipped {slip * 100:.1f} cm in the gripper", values)
+    if held_s is not None and held_s < min_hold:
+        return Check(False, f"object held {held_s:.2f} s < {min_hold:.1f} s", values)
     return Check(True, f"lifted {lift * 100:.1f} cm, slip {slip * 1000:.1f} mm", values)
 
 

@@ -300,8 +300,9 @@ def run_episode(
 ) -> dict[str, Any]:
     """Simulate until the supervisor is done (or ``timeout_s`` of simulated time), then judge.
 
-    Pick success: the object rose at least :data:`MIN_LIFT` and moved < 1 cm relative to G between the
-    end of the pick motion and the place observation (at least :data:`MIN_HOLD` later, else judged then).
+    Pick success (:class:`PickJudge`): the object rose at least :data:`MIN_LIFT` and moved < 1 cm
+    relative to G, held at least :data:`MIN_HOLD`, between the end of the pick motion and the place
+    proposal, judged for every grasp lifted; after a put-back the episode's pick is the later grasp's.
     Place success (``eval.success``): 3 s after the supervisor finishes, the mug hangs on the hanger /
     the bottle stands upright on the tray. Judging uses ground truth; the supervisor does not.
 
@@ -316,7 +317,8 @@ def run_episode(
         A JSON-ready dict: ``success``, ``pick_success``, ``place_success``, ``outcome`` (an
         :class:`Outcome` value), ``reason``, ``timings`` (wall seconds: ``perception``, ``proposal``,
         ``planning``, ``execution``, ``judging``, ``total``), ``sim_seconds``, ``phases`` (simulated
-        time of every phase change), ``pick_check``/``place_check`` (measured values), ``place_error``
+        time of every phase change), ``pick_check``/``place_check`` (measured values; ``pick_checks``:
+        every lifted grasp's, in order), ``place_error``
         (ground truth: the released candidate, as proposed, against the nearest valid release,
         :func:`_place_error`), ``info``.
     """
@@ -326,20 +328,13 @@ def run_episode(
     t_wall = time.perf_counter()
     sim, stack = full_stack.simulator, full_stack
     obj_name, target_name = TASK_OBJECTS[stack.task]
-    X_WO_start = X_GO_grasp = pick_check = X_GO_place = None
-    t_lifted = 0.0
+    X_GO_place = None
+    judge = PickJudge(lambda: stack.X_WO(obj_name), stack.X_WG)
     status = stack.status()
     while not status.done and sim.get_context().get_time() < timeout_s:
         sim.AdvanceTo(min(sim.get_context().get_time() + poll_s, timeout_s))
         status = stack.status()
-        t = sim.get_context().get_time()
-        if X_WO_start is None and status.phase is not Phase.SETTLE:
-            X_WO_start = stack.X_WO(obj_name)
-        if X_GO_grasp is None and status.phase in (Phase.INSPECT, Phase.OBSERVE_PLACE, Phase.PROPOSE_PLACE):
-            X_GO_grasp, t_lifted = np.linalg.inv(stack.X_WG()) @ stack.X_WO(obj_name), t
-        if pick_check is None and X_GO_grasp is not None and (
-                status.phase in (Phase.PROPOSE_PLACE, Phase.EXECUTE_PLACE, Phase.DONE)):
-            pick_check = _pick_check(stack, obj_name, X_WO_start, X_GO_grasp, t - t_lifted)
+        judge.update(status.attempt, status.phase, sim.get_context().get_time())
         if status.phase is Phase.EXECUTE_PLACE and not status.putting_back and X_GO_place is None:
             X_GO_place = np.linalg.inv(stack.X_WG()) @ stack.X_WO(obj_name)  # held as it is placed
         elif status.phase in (Phase.OBSERVE_PICK, Phase.PROPOSE_PICK):
@@ -350,8 +345,7 @@ def run_episode(
     if not status.done:
         outcome, reason = Outcome.TIMEOUT, f"episode not finished after {timeout_s:.0f} s (in {status.phase.value})"
     t_judge = time.perf_counter()
-    if pick_check is None and X_GO_grasp is not None:
-        pick_check = _pick_check(stack, obj_name, X_WO_start, X_GO_grasp, sim.get_context().get_time() - t_lifted)
+    pick_check = judge.result(sim.get_context().get_time())
     place_check = None
     if outcome is Outcome.SUCCESS:
         sim.AdvanceTo(sim.get_context().get_time() + settle_s)
@@ -376,6 +370,7 @@ def run_episode(
         "sim_seconds": round(sim.get_context().get_time(), 3),
         "phases": [list(p) for p in status.log],
         "pick_check": None if pick_check is None else {"reason": pick_check.reason, **pick_check.values},
+        "pick_checks": [{"reason": c.reason, **c.values} for c in judge.checks],
         "place_check": None if place_check is None else {"reason": place_check.reason, **place_check.values},
         "place_error": _place_error(stack, X_GO_place, _released_candidate(status)),
         "info": _jsonable({**status.info, "grasp_attempts": status.attempt,
@@ -383,10 +378,55 @@ def run_episode(
     }
 
 
-def _pick_check(stack: FullStack, obj: str, X_WO_start, X_GO_grasp, held_s: float) -> success.Check:
-    X_GO_now = np.linalg.inv(stack.X_WG()) @ stack.X_WO(obj)
-    check = success.lifted_and_held(X_WO_start, stack.X_WO(obj), X_GO_grasp, X_GO_now, min_lift=MIN_LIFT)
-    return success.Check(check.ok, check.reason, {**check.values, "held_s": round(held_s, 3)})
+class PickJudge:
+    """Judges the pick of every grasp an episode lifts, from ground-truth poses polled during it.
+
+    An attempt begins when the supervisor's attempt count changes (the first observation, a new one
+    after a failed grasp, or after a put-back); the object's pose then is where its lift is measured
+    from. The grasp counts as lifted when its inspection begins (G to object recorded then) and is
+    judged when the place is proposed, or when the next attempt or the episode ends first. The
+    episode's pick is the last grasp judged: the one its place was made with.
+
+    Args:
+        X_WO: returns the object's current pose [4, 4].
+        X_WG: returns the gripper's current pose [4, 4].
+    """
+
+    _LIFTED = (Phase.INSPECT, Phase.OBSERVE_PLACE, Phase.PROPOSE_PLACE)
+    _JUDGED = (Phase.PROPOSE_PLACE, Phase.EXECUTE_PLACE, Phase.DONE)
+
+    def __init__(self, X_WO: Callable[[], np.ndarray], X_WG: Callable[[], np.ndarray]):
+        self._X_WO, self._X_WG = X_WO, X_WG
+        self.checks: list[success.Check] = []
+        self._attempt = 0
+        self._X_WO_start = self._X_GO_lifted = None
+        self._t_lifted = 0.0
+
+    def update(self, attempt: int, phase: Phase, t: float) -> None:
+        """Look at the episode at simulated time ``t`` [s] (the supervisor's attempt count and phase)."""
+        if attempt != self._attempt:
+            self._judge(t)
+            self._attempt, self._X_WO_start, self._X_GO_lifted = attempt, self._X_WO(), None
+        if self._X_WO_start is None:
+            return
+        if self._X_GO_lifted is None and phase in self._LIFTED:
+            self._X_GO_lifted, self._t_lifted = np.linalg.inv(self._X_WG()) @ self._X_WO(), t
+        if phase in self._JUDGED:
+            self._judge(t)
+
+    def result(self, t: float) -> success.Check | None:
+        """The episode's pick check (a lifted grasp not yet judged is judged at ``t``); None if none was lifted."""
+        self._judge(t)
+        return self.checks[-1] if self.checks else None
+
+    def _judge(self, t: float) -> None:
+        if self._X_GO_lifted is None or self._X_WO_start is None:
+            return
+        X_WO = self._X_WO()
+        self.checks.append(success.lifted_and_held(
+            self._X_WO_start, X_WO, self._X_GO_lifted, np.linalg.inv(self._X_WG()) @ X_WO,
+            min_lift=MIN_LIFT, held_s=t - self._t_lifted, min_hold=MIN_HOLD))
+        self._X_WO_start = None  # judged once; the next attempt starts anew
 
 
 def _place_check(stack: FullStack, obj: str, target: str) -> success.Check:
