@@ -4,8 +4,9 @@
 one episode's scenario: object instances drawn from their family's seen or unseen parameter range,
 object and target poses drawn from the split's ranges, and clutter distractors. The same seed gives
 the same scenario. A raised or tilted support stands on a pedestal, static boxes welded to the world
-that reach from the table top to the support's underside; ``object_file`` replaces the task's
-grasped object with a model file (SDF, URDF, OBJ, ...).
+that reach from the table top to the support's underside; a support pose that would meet the robot
+where it starts is drawn again (:mod:`manip_system.sim.start_clearance`). ``object_file`` replaces
+the task's grasped object with a model file (SDF, URDF, OBJ, ...).
 
 Splits (as in the paper's Table 1):
 - ``default``: the demonstration distribution;
@@ -259,6 +260,32 @@ def pedestal_specs(support: str, geometry: PedestalGeometry) -> list[ObjectSpec]
 
 
 # -- task objects from model files -----------------------------------------------------------------
+#: Redraws of a support pose that meets the robot at its start before the scene is refused.
+MAX_TARGET_REDRAWS = 20
+
+
+def _target_clear_of_robot(spec: ObjectSpec, base: Scenario, target_range: PoseRange, seed: int) -> ObjectSpec:
+    """``spec`` lifted to rest on the table (or its pedestal), its pose redrawn from ``target_range``
+    while the robot at its start configuration would touch it (``start_clearance``). Redraws use
+    their own random stream, so a scene that needs none is drawn exactly as before.
+
+    Raises:
+        ValueError: no clear pose in :data:`MAX_TARGET_REDRAWS` redraws.
+    """
+    from manip_system.sim.start_clearance import robot_start_contacts
+
+    half = support_half_extents(spec, base)
+    pose = spec.pose
+    for k in range(MAX_TARGET_REDRAWS + 1):
+        if k:
+            pose = target_range.sample(np.random.default_rng((seed, k)))
+        lifted = replace(spec, pose=lift_above_table(pose, half, base.table.top_z))
+        if not robot_start_contacts(base, [lifted]):
+            return lifted
+    raise ValueError(f"no pose of {spec.name!r} clear of the robot's start in {MAX_TARGET_REDRAWS} redraws "
+                     f"(seed {seed}); widen the pose range or move the robot's start")
+
+
 def check_object_file(path: str | Path) -> Path:
     """Resolve ``path`` and check that Drake loads it as one free rigid body with collision geometry.
 
@@ -373,7 +400,8 @@ def sample_task_scenario(
 
     Raises:
         FileNotFoundError: ``object_file`` does not exist (the message names it).
-        ValueError: ``object_file`` cannot be loaded as one free rigid body (the message names it).
+        ValueError: ``object_file`` cannot be loaded as one free rigid body (the message names it),
+            or no target pose clear of the robot's start was found (:data:`MAX_TARGET_REDRAWS`).
     """
     if task not in TASKS:
         raise ValueError(f"task must be one of {TASKS}, got {task!r}")
@@ -405,8 +433,7 @@ def sample_task_scenario(
             spec = replace(spec, family="file", file=str(file_path), params={},
                            pose=rest_on_table(file_path, pose, base.table.top_z))
         elif spec.name == target_name:
-            spec = replace(spec, pose=lift_above_table(spec.pose, support_half_extents(spec, base),
-                                                       base.table.top_z))
+            spec = _target_clear_of_robot(spec, base, target_range, seed)
         objects.append(spec)
     placed = [np.asarray(o.pose.xyz) for o in objects]
     kinds = UNSEEN_CLUTTER if unseen_clutter else SEEN_CLUTTER
