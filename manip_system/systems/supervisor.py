@@ -128,13 +128,6 @@ class SupervisorConfig:
         regrasp_distance, regrasp_angle: after a put-back, pick candidates within both this distance [m]
             and this angle [rad] of an earlier grasp are skipped.
         put_back_height: the put-back releases the object this much above where it was grasped [m].
-        regrasp_reach: after a put-back, the pick candidates are planned first whose grasp would let
-            the object be placed as one of the failed place search's top ``regrasp_reach``
-            candidates placed it (that release, moved with the grasp, has an IK solution clear of the
-            fixtures); 0 (the default) disables. The put-back leaves the object where it was grasped,
-            so a new grasp's offset from the old one is its offset on the object. Mug all combined
-            608 (three hanger releases of the first grasp unreachable by IK): the second attempt's
-            first candidate reached none of them moved, five others one each.
         place_turns_deg: turns [degrees] about the peg a release hangs on (:mod:`.release_turns`)
             tried, in order, when a place candidate fails at the place pose itself; () disables.
         place_slides_m: slides [m] along the peg a release hangs on (its direction from the clouds),
@@ -227,7 +220,6 @@ class SupervisorConfig:
     regrasp_distance: float = 0.02
     regrasp_angle: float = 0.5
     put_back_height: float = 0.01
-    regrasp_reach: int = 0
     place_turns_deg: tuple[float, ...] = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)
     place_slides_m: tuple[float, ...] = ()
     place_turn_candidates: int = 3
@@ -251,7 +243,7 @@ class SupervisorConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"SupervisorConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("settle_time", "inspect_settle", "min_scene_points", "min_grasp_points", "seed",
-                     "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height", "regrasp_reach", "floor_margin",
+                     "max_regrasps", "regrasp_distance", "regrasp_angle", "put_back_height", "floor_margin",
                      "place_turn_candidates", "place_seat_clearance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -297,8 +289,6 @@ class SupervisorState:
         attempt: grasp attempts begun (put-backs included).
         regrasps: put-backs begun; ``putting_back``: the plan being executed is one.
         grasps_tried: ``[4, 4]`` grasp poses whose place failed (avoided when picking again).
-        places_tried: (grasp ``[4, 4]``, its top place candidates ``[M, 4, 4]``) of each failed place
-            search (``regrasp_reach``).
         observation_request, proposal_request: the pending requests.
         plan: the plan sent to the executor; ``plan_sent``: when [s].
         pick_plan: the executed pick plan (its held-object points are used for the place).
@@ -318,7 +308,6 @@ class SupervisorState:
     regrasps: int = 0
     putting_back: bool = False
     grasps_tried: tuple = ()
-    places_tried: tuple = ()
     observation_request: ObservationRequest | None = None
     proposal_request: ProposalRequest | None = None
     plan: Plan | None = None
@@ -585,17 +574,12 @@ class Supervisor(LeafSystem):
                 [round(1000 * float(d), 1) for d in shifts]], pick_backoff_mm=s.info.get("pick_backoff_mm", []) + [
                 [round(1000 * float(d), 1) for d in backs]])
             order = None
-            late = np.zeros(len(proposals), dtype=bool)
             if cfg.pick_off_center is not None:
                 off = np.abs(self.planner.centering_residuals(proposals.X_WG, s.scene.xyz, self.opening))
                 late = off > cfg.pick_off_center
                 order = np.argsort(late, kind="stable")
                 s = self._info(s, pick_off_center=s.info.get("pick_off_center", []) + [np.flatnonzero(late).tolist()])
             q = np.asarray(self._q_cmd.Eval(context), dtype=float)
-            if cfg.regrasp_reach and s.places_tried:
-                reach = self._places_reached(proposals.X_WG, s.places_tried, q)
-                order = np.lexsort((late, reach == 0))  # reaching a release first, then centred, then rank
-                s = self._info(s, pick_reach=s.info.get("pick_reach", []) + [reach.tolist()])
             out = self.planner.filter_candidates(proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
                                                  opening=self.opening, order=order)
             s = self._add_time(s, "planning", time.perf_counter() - t0)
@@ -714,9 +698,7 @@ class Supervisor(LeafSystem):
                 s = self._info(s, put_backs=s.info.get("put_backs", []) + [reason])
                 return self._goto(s, P.EXECUTE_PLACE, t, plan=back, plan_sent=t, proposal_request=None,
                                   putting_back=True, regrasps=s.regrasps + 1,
-                                  grasps_tried=s.grasps_tried + (s.pick_plan.key_pose("grasp").X_WG,),
-                                  places_tried=s.places_tried + ((s.pick_plan.key_pose("grasp").X_WG,
-                                                                  proposals.X_WG[:cfg.regrasp_reach]),))
+                                  grasps_tried=s.grasps_tried + (s.pick_plan.key_pose("grasp").X_WG,))
             self._draw_plan("place_plan", plan, plan.key_pose("place").X_WG)
             s = self._info(s, place_index=index, place_approach_W=[round(float(v), 4) for v in approach],
                            place_X_WG=plan.key_pose("place").X_WG.tolist(), place_turn_deg=turn,
@@ -982,17 +964,6 @@ class Supervisor(LeafSystem):
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         return self.planner.plan_place(X, q_cmd, held_object_xyz_G=s.pick_plan.held_object_xyz_G,
                                        cloud_xyz_W=s.scene.xyz, opening=self.opening)
-
-    def _places_reached(self, X_WG: np.ndarray, places_tried: tuple, q: np.ndarray) -> np.ndarray:
-        """``[K]`` int: for each pick candidate ``X_WG[k]``, how many releases of ``places_tried``,
-        moved from their grasp to this one, have an IK solution clear of the fixtures."""
-        counts = np.zeros(len(X_WG), dtype=int)
-        for X_grasp, X_places in places_tried:
-            X_G1G2 = np.linalg.inv(X_grasp) @ X_WG  # [K, 4, 4]: the new grasps in the old grasp's frame
-            for k in range(len(X_WG)):
-                counts[k] += sum(self.planner.ik.solve(X @ X_G1G2[k], q, check_held=False).success
-                                 for X in X_places)
-        return counts
 
     def _away_from_tried(self, proposals: PoseProposals, tried: tuple) -> PoseProposals:
         """``proposals`` without those within ``regrasp_distance`` and ``regrasp_angle`` of a grasp in
