@@ -85,10 +85,27 @@ def rank_approaches(
         return [(d, 0) for d in dirs]
     p_W = moving @ X_WG[:3, :3].T + X_WG[:3, 3]
     shifts = np.linspace(contact, offset, steps)
+    lo_W, hi_W = p_W.min(axis=0), p_W.max(axis=0)
     out = []
     for d in dirs:
+        # Only scene points in the swept box (grown by ``radius``) can count, and only swept points in
+        # the box of those (grown likewise) can reach them: the same count from far fewer points.
+        ends = np.stack([-shifts[0] * d, -shifts[-1] * d])
+        near = scene[_in_box(scene, lo_W + ends.min(axis=0) - radius, hi_W + ends.max(axis=0) + radius)]
+        if len(near) == 0:
+            out.append((d, 0))
+            continue
         swept = (p_W[None] - shifts[:, None, None] * d).reshape(-1, 3)
-        dist, _ = cKDTree(swept).query(scene, distance_upper_bound=radius)
+        swept = swept[_in_box(swept, near.min(axis=0) - radius, near.max(axis=0) + radius)]
+        if len(swept) == 0:
+            out.append((d, 0))
+            continue
+        dist, _ = cKDTree(swept).query(near, distance_upper_bound=radius)
         out.append((d, int(np.isfinite(dist).sum())))
     order = np.argsort([c for _, c in out], kind="stable")
     return [out[i] for i in order]
+
+
+def _in_box(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``[N]`` bool: the points of ``xyz`` [N, 3] inside the axis-aligned box [lo, hi]."""
+    return np.all((xyz >= lo) & (xyz <= hi), axis=1)

@@ -102,6 +102,24 @@ def test_approach_threads_along_the_peg_away_from_the_post():
     assert counts[(-1.0, 0.0, 0.0)] >= 10  # from the post's side it sweeps through the post
 
 
+def test_sweep_counts_every_scene_point_within_radius_of_the_swept_points():
+    """The sweep's blocking counts (computed on the points near the swept box only) equal a
+    brute-force count over all scene and swept points."""
+    rng = np.random.default_rng(3)
+    moving = rng.uniform(-0.04, 0.04, (150, 3))
+    scene = np.vstack([rng.uniform(-0.2, 0.2, (1500, 3)), rng.uniform(-0.06, 0.06, (500, 3))])
+    X_WG = np.eye(4)
+    X_WG[:3, 3] = (0.01, -0.02, 0.03)
+    offset, contact, radius, steps = 0.1, 0.015, 0.004, 12
+    ranked = rank_approaches(X_WG, moving, scene, offset=offset, contact=contact, radius=radius, steps=steps)
+    p_W = moving + X_WG[:3, 3]
+    for d, count in ranked:
+        swept = (p_W[None] - np.linspace(contact, offset, steps)[:, None, None] * d).reshape(-1, 3)
+        gaps = np.linalg.norm(scene[:, None] - swept[None], axis=2).min(axis=1)
+        assert count == int((gaps < radius).sum()), d
+    assert max(c for _, c in ranked) > 0 and [c for _, c in ranked] == sorted(c for _, c in ranked)
+
+
 def test_directions_around_a_hint_and_the_sweep_over_them():
     u = np.array([0.3, -0.8, -0.2])
     dirs = directions_around(u, angles_deg=(20.0, 40.0), num_azimuths=6)
