@@ -194,6 +194,12 @@ MUG_PLACE_PEG_CONE_DEG = 45.0
 #: held mug, 10 cm back along it, still touched the peg's tip.
 MUG_PLACE_PEG_PREPLACE = 0.16
 
+#: Turns of a mug release about its peg [degrees] tried once no candidate has a plan on a peg
+#: (``SupervisorConfig.place_last_turns_deg``). Tried right after the usual ±45 (a patch), they
+#: placed all combined 628 (turned -75) and unseen instances 705 (turned 90, after its put-back); at
+#: all combined 608 the mug turned -75 fell to the table.
+MUG_PLACE_LAST_TURNS_DEG = (60.0, -60.0, 75.0, -75.0, 90.0, -90.0)
+
 
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
@@ -203,14 +209,16 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     approaches along the peg first, from further back when the usual pre-place touches it
     (``place_peg_cone_deg``, ``place_peg_preplace``) and releases that meet no peg planned last
     and not let go while a regrasp is left (``place_need_peg``: at e278d0e, on the 10 learned mug
-    episodes of 250 that let go of one, 4 gained, 717, 723, 618, 641, and 2 lost, 725, 730), for
+    episodes of 250 that let go of one, 4 gained, 717, 723, 618, 641, and 2 lost, 725, 730) and
+    turns up to 90 degrees once nothing else has a plan (``place_last_turns_deg``), for
     the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
     left off the middle of the pads planned last (``pick_off_center``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,
                                 place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M,
                                 place_thread_hole=MUG_PLACE_THREAD_HOLE, place_peg_cone_deg=MUG_PLACE_PEG_CONE_DEG,
-                                place_peg_preplace=MUG_PLACE_PEG_PREPLACE, place_need_peg=True)
+                                place_peg_preplace=MUG_PLACE_PEG_PREPLACE, place_need_peg=True,
+                                place_last_turns_deg=MUG_PLACE_LAST_TURNS_DEG)
     return SupervisorConfig(place_seat=True, pick_off_center=BOTTLE_PICK_OFF_CENTER)
 
 

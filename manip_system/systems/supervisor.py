@@ -137,6 +137,9 @@ class SupervisorConfig:
             placed with its first candidate slid 2 cm.
         place_turn_candidates: only the first this many place candidates are turned (a low-ranked
             release, turned, spent a minute planning and still missed the peg).
+        place_last_turns_deg: turns [degrees] tried, as :attr:`place_turns_deg` are, for the same
+            candidates, once every candidate has been searched without a plan on a peg; () (the
+            default) disables. A turn this large swings the mug far when let go, so it comes last.
         place_along_peg: approach a release at which the held object meets a peg along the peg,
             towards its root, first (a turned release always is). On the unseen-instance and
             all-combined mug splits at c86c1af, 24 of the 26 releases that missed the peg had been
@@ -223,6 +226,7 @@ class SupervisorConfig:
     place_turns_deg: tuple[float, ...] = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)
     place_slides_m: tuple[float, ...] = ()
     place_turn_candidates: int = 3
+    place_last_turns_deg: tuple[float, ...] = ()
     place_along_peg: bool = True
     place_peg_cone_deg: float | None = None
     place_peg_preplace: float | None = None
@@ -267,11 +271,12 @@ class SupervisorConfig:
         for name in ("num_candidates", "proposal_pool", "max_grasp_attempts", "num_approaches"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"SupervisorConfig.{name} must be >= 1, got {getattr(self, name)}")
-        turns = tuple(float(a) for a in self.place_turns_deg)
-        if not all(np.isfinite(a) and 0 < abs(a) <= 180 for a in turns):
-            raise ValueError(f"SupervisorConfig.place_turns_deg must hold non-zero angles in [-180, 180] degrees, "
-                             f"got {self.place_turns_deg!r}")
-        object.__setattr__(self, "place_turns_deg", turns)
+        for name in ("place_turns_deg", "place_last_turns_deg"):
+            turns = tuple(float(a) for a in getattr(self, name))
+            if not all(np.isfinite(a) and 0 < abs(a) <= 180 for a in turns):
+                raise ValueError(f"SupervisorConfig.{name} must hold non-zero angles in [-180, 180] degrees, "
+                                 f"got {getattr(self, name)!r}")
+            object.__setattr__(self, name, turns)
         slides = tuple(float(d) for d in self.place_slides_m)
         if not all(np.isfinite(d) and 0 < abs(d) <= 0.1 for d in slides):
             raise ValueError(f"SupervisorConfig.place_slides_m must hold non-zero slides in [-0.1, 0.1] m, "
@@ -375,7 +380,7 @@ class _PlaceSearch:
         pose ``preplace_offset`` [m] back along ``approach_W`` (default: the planner's)."""
         key = (np.round(X_WG, 9).tobytes(), np.round(approach_W, 9).tobytes(), preplace_offset)
         out = self._done.get(key)
-        if out is not None and not (out.where == _SET_ASIDE and limit is None):
+        if out is not None and not (isinstance(out, Rejection) and out.where == _SET_ASIDE and limit is None):
             return out, False
         if key not in self._inside:
             self._inside[key] = (None if self.grasp is None or len(self.grasp) == 0
@@ -758,8 +763,9 @@ class Supervisor(LeafSystem):
         A (pose, approach) whose held object would run into a fixture (``place_max_inside``) is set
         aside; when no candidate has a plan without those, the candidates with one set aside are
         searched again, in order, with them allowed. Candidates marked ``info["from_above"]`` are
-        searched before the others (each group in rank order). With ``place_need_peg``, a plan at
-        which the held object meets no peg is returned only when no other candidate has one."""
+        searched before the others (each group in rank order). When no candidate has a plan on a
+        peg, the turnable ones are tried turned by ``place_last_turns_deg``. With ``place_need_peg``,
+        a plan at which the held object meets no peg is returned only when no other candidate has one."""
         planner, cfg = self.planner, self.config
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
         q_meas = np.asarray(self._q_meas.Eval(context), dtype=float)
@@ -817,6 +823,13 @@ class Supervisor(LeafSystem):
                 no_peg = no_peg or (found, i)
             elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
+        for i in order[:cfg.place_turn_candidates] if cfg.place_last_turns_deg and exact is None else ():
+            if i in unlike or planner.budget_spent(t0):
+                continue
+            found, _ = self._plan_candidate(search, i, proposals.X_WG[i], None if hint is None else hint[i], False,
+                                            held, s, limit, [], body, hole, turns=cfg.place_last_turns_deg)
+            if found is not None and found[2] and not self._needs_a_peg(found[0]):
+                return found[0], i, found[1], rejections, found[2]
         if no_peg is not None:
             (plan, u, turn), i = no_peg
             return plan, i, u, rejections, turn
@@ -836,8 +849,10 @@ class Supervisor(LeafSystem):
 
     def _plan_candidate(self, search: _PlaceSearch, i: int, X: np.ndarray, hint: np.ndarray | None, exact: bool,
                         held: np.ndarray, s: SupervisorState, limit: int | None, rejections: list,
-                        body: Body | None = None, hole: Hole | None = None, off_peg: bool = False):
-        """Search one place candidate (approaches, then turns): ``((plan, approach_W, turn) or None,
+                        body: Body | None = None, hole: Hole | None = None, off_peg: bool = False,
+                        turns: tuple[float, ...] | None = None):
+        """Search one place candidate (approaches, then ``turns``, by default ``place_turns_deg``):
+        ``((plan, approach_W, turn) or None,
         whether it was set aside: a (pose, approach) for more than ``limit`` points inside a fixture,
         an approach off the peg it meets (``place_peg_cone_deg``, unless ``off_peg``), or, with the
         held object's ``body`` (:func:`.held_body.fit_body`), the peg through it)``.
@@ -873,7 +888,7 @@ class Supervisor(LeafSystem):
                 return None, True
         # along the peg towards its root (downwards: pegs rise towards the tip)
         along = None if axis is None else (axis.direction if axis.direction[2] <= 0 else -axis.direction)
-        for turn, slide, X_t, h in self._release_poses(X, hint, axis, along, turnable):
+        for turn, slide, X_t, h in self._release_poses(X, hint, axis, along, turnable, turns):
             moved = bool(turn or slide)
             if moved and not at_pose:
                 break  # it failed on the way there, which turning the release does not change
@@ -926,19 +941,22 @@ class Supervisor(LeafSystem):
         return out, d
 
     def _release_poses(self, X_WG: np.ndarray, hint: np.ndarray | None, axis, along: np.ndarray | None,
-                       turnable: bool) -> list[tuple[float, float, np.ndarray, np.ndarray | None]]:
+                       turnable: bool, turns: tuple[float, ...] | None = None
+                       ) -> list[tuple[float, float, np.ndarray, np.ndarray | None]]:
         """``(turn [degrees], slide [m], pose, approach hint)``: the candidate itself with ``hint``,
-        then, when ``turnable`` and the held object meets a peg there (``axis``), its turns about the
-        peg and its slides along it (``place_slides_m``), each with the peg's own direction ``along``
+        then, when ``turnable`` and the held object meets a peg there (``axis``), its ``turns``
+        about the peg and, for the default turns (``place_turns_deg``), its slides along it
+        (``place_slides_m``), each with the peg's own direction ``along``
         as the hint. At a turned release the demonstration's direction, turned with it, no longer
         lies along the peg (87 degrees off it at the first release of mug default seed 535, where
         the peg's axis from the clouds was 5 degrees off)."""
         poses = [(0.0, 0.0, X_WG, hint)]
         if not turnable or axis is None:
             return poses
-        turns = self.config.place_turns_deg
+        last = turns is not None
+        turns = self.config.place_turns_deg if turns is None else turns
         poses += [(float(a), 0.0, X_t, along) for a, X_t in zip(turns, turned(X_WG, axis, turns))]
-        for d in self.config.place_slides_m:
+        for d in () if last else self.config.place_slides_m:
             X_s = X_WG.copy()
             X_s[:3, 3] += d * axis.direction
             poses.append((0.0, float(d), X_s, along))

@@ -202,6 +202,40 @@ def test_only_the_first_candidates_are_turned(stack, monkeypatch) -> None:
     assert plan is None and calls == [0.0] and [r.index for r in rejections] == [0]
 
 
+def test_the_last_turns_come_after_every_candidate_and_only_when_none_has_a_plan(stack, monkeypatch) -> None:
+    """With ``place_last_turns_deg``, a first candidate reachable only turned by 75 degrees is planned
+    turned once the second candidate, also on the peg, has been searched; with a plan for the second,
+    or without the setting, the large turns are never tried."""
+    X0 = _release()
+    other = X0.copy()
+    other[:3, 3] += 0.02 * PEG_DIR  # 2 cm along the peg: the held ring still meets it
+    calls = []
+
+    def plan_place(X_WG, q_current, accept_other: bool, **kw):
+        R = X_WG[:3, :3] @ X0[:3, :3].T
+        angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+        is_other = angle < 1e-6 and np.linalg.norm(X_WG[:3, 3] - other[:3, 3]) < 1e-9
+        calls.append("other" if is_other else round(angle))
+        if abs(angle - 75.0) < 3.0 or (is_other and accept_other):
+            return Plan("place", (), (), (), 1.0)
+        return Rejection(RejectReason.UNREACHABLE, "place", "no IK solution for the gripper pose")
+
+    proposals = PoseProposals(np.stack([X0, other]), np.array([1.0, 0.5]), "place", {})
+    config = dataclasses.replace(stack.supervisor.config, place_max_inside=None, place_slides_m=(),
+                                 place_last_turns_deg=(60.0, -60.0, 75.0, -75.0))
+    monkeypatch.setattr(stack.supervisor, "config", config)
+    for accept_other, expected in ((False, (0, 75.0)), (True, (1, 0.0))):
+        calls.clear()
+        monkeypatch.setattr(stack.planner, "plan_place", lambda X, q, a=accept_other, **kw: plan_place(X, q, a, **kw))
+        plan, index, _, _, turn = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+        assert isinstance(plan, Plan) and (index, abs(turn)) == expected, (accept_other, calls)
+        assert max(a for a in calls if a != "other") <= 45 if accept_other else calls.index(60) > calls.index("other")
+    monkeypatch.setattr(stack.planner, "plan_place", lambda X, q, **kw: plan_place(X, q, False, **kw))
+    monkeypatch.setattr(stack.supervisor, "config", dataclasses.replace(config, place_last_turns_deg=()))
+    plan, index, _, _, _ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
+    assert plan is None and index == -1
+
+
 def test_turns_can_be_switched_off_and_are_checked() -> None:
     assert SupervisorConfig(place_turns_deg=()).place_turns_deg == ()
     assert SupervisorConfig(place_turns_deg=[10, -10]).place_turns_deg == (10.0, -10.0)
@@ -209,6 +243,8 @@ def test_turns_can_be_switched_off_and_are_checked() -> None:
         SupervisorConfig(place_turns_deg=(0.0,))
     with pytest.raises(ValueError, match="place_turns_deg"):
         SupervisorConfig(place_turns_deg=(200.0,))
+    with pytest.raises(ValueError, match="place_last_turns_deg"):
+        SupervisorConfig(place_last_turns_deg=(90.0, 0.0))
 
 
 def test_a_release_on_a_peg_is_approached_along_it_first(stack, monkeypatch) -> None:
