@@ -823,9 +823,9 @@ class Supervisor(LeafSystem):
                 no_peg = no_peg or (found, i)
             elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
-        for i in order[:cfg.place_turn_candidates] if cfg.place_last_turns_deg and exact is None else ():
-            if i in unlike or planner.budget_spent(t0):
-                continue
+        for i in order if cfg.place_last_turns_deg and exact is None else ():
+            if i >= cfg.place_turn_candidates or i in unlike or planner.budget_spent(t0):
+                continue  # only the turnable candidates, in search order
             found, _ = self._plan_candidate(search, i, proposals.X_WG[i], None if hint is None else hint[i], False,
                                             held, s, limit, [], body, hole, turns=cfg.place_last_turns_deg)
             if found is not None and found[2] and not self._needs_a_peg(found[0]):
