@@ -259,7 +259,7 @@ def pedestal_specs(support: str, geometry: PedestalGeometry) -> list[ObjectSpec]
     return out
 
 
-# -- task objects from model files -----------------------------------------------------------------
+# -- supports clear of the robot's start ------------------------------------------------------------
 #: Redraws of a support pose that meets the robot at its start before the scene is refused.
 MAX_TARGET_REDRAWS = 20
 
@@ -286,6 +286,7 @@ def _target_clear_of_robot(spec: ObjectSpec, base: Scenario, target_range: PoseR
                      f"(seed {seed}); widen the pose range or move the robot's start")
 
 
+# -- task objects from model files -----------------------------------------------------------------
 def check_object_file(path: str | Path) -> Path:
     """Resolve ``path`` and check that Drake loads it as one free rigid body with collision geometry.
 

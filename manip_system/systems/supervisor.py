@@ -823,9 +823,10 @@ class Supervisor(LeafSystem):
                 no_peg = no_peg or (found, i)
             elif found is not None:
                 return found[0], i, found[1], rejections, found[2]
-        for i in order if cfg.place_last_turns_deg and exact is None else ():
-            if i >= cfg.place_turn_candidates or i in unlike or planner.budget_spent(t0):
-                continue  # only the turnable candidates, in search order
+        turnable = [i for i in order if i < cfg.place_turn_candidates and i not in unlike]
+        for i in turnable if cfg.place_last_turns_deg and exact is None else ():
+            if planner.budget_spent(t0):
+                break
             found, _ = self._plan_candidate(search, i, proposals.X_WG[i], None if hint is None else hint[i], False,
                                             held, s, limit, [], body, hole, turns=cfg.place_last_turns_deg)
             if found is not None and found[2] and not self._needs_a_peg(found[0]):
@@ -953,10 +954,10 @@ class Supervisor(LeafSystem):
         poses = [(0.0, 0.0, X_WG, hint)]
         if not turnable or axis is None:
             return poses
-        last = turns is not None
+        slides = self.config.place_slides_m if turns is None else ()
         turns = self.config.place_turns_deg if turns is None else turns
         poses += [(float(a), 0.0, X_t, along) for a, X_t in zip(turns, turned(X_WG, axis, turns))]
-        for d in () if last else self.config.place_slides_m:
+        for d in slides:
             X_s = X_WG.copy()
             X_s[:3, 3] += d * axis.direction
             poses.append((0.0, float(d), X_s, along))
