@@ -81,6 +81,7 @@ class PlannerConfig:
     cloud_voxel: float = 0.01
     num_seeds: int = 4
     ik_major_iterations: int = 100
+    ik_distance_major_iterations: int = 20
     check_resolution: float = 0.01
     speed_fraction: float = 0.4
     grasp_width_open: float = 0.107
@@ -119,10 +120,10 @@ class PlannerConfig:
             raise ValueError(f"PlannerConfig.speed_fraction must be in (0, 1], got {self.speed_fraction}")
         if self.num_seeds < 1:
             raise ValueError(f"PlannerConfig.num_seeds must be >= 1, got {self.num_seeds}")
-        if isinstance(self.ik_major_iterations, bool) or not isinstance(self.ik_major_iterations, int) \
-                or self.ik_major_iterations < 1:
-            raise ValueError(
-                f"PlannerConfig.ik_major_iterations must be an integer >= 1, got {self.ik_major_iterations!r}")
+        for name in ("ik_major_iterations", "ik_distance_major_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"PlannerConfig.{name} must be an integer >= 1, got {value!r}")
         if self.place_approach not in ("world_z", "gripper_z"):
             raise ValueError(f"PlannerConfig.place_approach must be 'world_z' or 'gripper_z', got {self.place_approach!r}")
         if self.release_width > 0.11:

@@ -64,6 +64,12 @@ class IkResult:
     seconds: float = 0.0
 
 
+def _snopt_options(major_iterations: int) -> SolverOptions:
+    options = SolverOptions()
+    options.SetOption(SnoptSolver.id(), "Major iterations limit", int(major_iterations))
+    return options
+
+
 class IkSolver:
     """Solves gripper-pose IK on a :class:`CollisionModel`'s plant.
 
@@ -77,8 +83,8 @@ class IkSolver:
         self.config = model.config
         plant = model.plant
         self._solver = SnoptSolver() if SnoptSolver().available() else None
-        self._options = SolverOptions()
-        self._options.SetOption(SnoptSolver.id(), "Major iterations limit", int(self.config.ik_major_iterations))
+        self._options = _snopt_options(self.config.ik_major_iterations)
+        self._distance_options = _snopt_options(self.config.ik_distance_major_iterations)
         rng = np.random.default_rng(model.config.seed if rng_seed is None else rng_seed)
         span = 0.6 * np.minimum(-model.q_lower, model.q_upper)
         self._random_seeds = rng.uniform(-span, span, size=(16, 7))
@@ -121,11 +127,13 @@ class IkSolver:
         self._q_fixed = q_fixed
         return ik
 
-    def _solve(self, ik: InverseKinematics, seed: np.ndarray) -> np.ndarray | None:
+    def _solve(self, ik: InverseKinematics, seed: np.ndarray, options: SolverOptions | None = None
+               ) -> np.ndarray | None:
         q0 = self._q_fixed.copy()
         q0[self.model.arm_q_index] = seed
         prog = ik.prog()
-        result = self._solver.Solve(prog, q0, self._options) if self._solver else Solve(prog, q0)
+        options = self._options if options is None else options
+        result = self._solver.Solve(prog, q0, options) if self._solver else Solve(prog, q0)
         if not result.is_success():
             return None
         return result.GetSolution(ik.q())[self.model.arm_q_index]
@@ -197,7 +205,7 @@ class IkSolver:
         if any(h.kind in ("self", "fixture") for h in hits):
             ik = self._program(X_WG, q_nominal, width, min_distance=True, joint_limits=True)
             for s in found[:2] + seeds[1:]:
-                q = self._solve(ik, s)
+                q = self._solve(ik, s, self._distance_options)
                 if q is None:
                     continue
                 hit = self.model.check(q, cloud=cloud, width=width, check_held=check_held)

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from pydrake.solvers import SnoptSolver
 
 from manip_system.planning.benchmark import grasp_at as grasp
 from manip_system.planning.config import PlannerConfig
@@ -88,6 +89,29 @@ def test_ik_major_iteration_limit_is_applied(world, q_start):
 
 
 @pytest.mark.parametrize("bad", [0, -5, 2.5, True])
-def test_ik_major_iterations_must_be_a_positive_integer(bad):
-    with pytest.raises(ValueError, match="ik_major_iterations"):
-        PlannerConfig(ik_major_iterations=bad)
+@pytest.mark.parametrize("name", ["ik_major_iterations", "ik_distance_major_iterations"])
+def test_ik_major_iterations_must_be_a_positive_integer(name, bad):
+    with pytest.raises(ValueError, match=name):
+        PlannerConfig(**{name: bad})
+
+
+def test_minimum_distance_resolves_use_their_own_iteration_limit(world, q_start):
+    """A grasp whose plain IK answers put the gripper into a fixture is solved again with the
+    minimum-distance constraint, under ``ik_distance_major_iterations``, not the plain limit."""
+    planner = Planner(world.collision_model(PlannerConfig(ik_major_iterations=100, ik_distance_major_iterations=7)))
+    solver = planner.ik
+    limits = {id(solver._options): 100, id(solver._distance_options): 7}
+    for options, limit in ((solver._options, 100), (solver._distance_options, 7)):
+        assert options.options[SnoptSolver.id().name()]["Major iterations limit"] == limit
+    used = []
+    plain_solve = solver._solve
+
+    def spy(ik, seed, options=None):
+        used.append(limits[id(options if options is not None else solver._options)])
+        return plain_solve(ik, seed, options)
+
+    solver._solve = spy
+    res = solver.solve(grasp(0.55, 0.35, 0.30), q_start)  # the gripper body 3 cm into the post
+    assert res.reason is RejectReason.COLLISION
+    assert 100 in used and 7 in used
+    assert used.index(7) > len(used) - used[::-1].index(100) - 1  # every re-solve after the plain ones
