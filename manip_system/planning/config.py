@@ -27,6 +27,11 @@ class PlannerConfig:
             converge in well under 100; with SNOPT's default (1000) a place pose the arm cannot
             take without touching a fixture ran the minimum-distance solve to that limit, 2.6 s
             a solve, and one learned mug episode spent 473 s planning to reject 10 candidates.
+        ik_distance_major_iterations: the same limit for the re-solves with the minimum-distance
+            constraint, made when every answer of the plain solve touches a fixture or the robot
+            itself. In 19 learned episodes (11 mug, 8 bottle) none of their 1278 re-solves
+            succeeded, and at 100 they took 141 s, 0.11 s each; a re-solve that succeeds within
+            the limit returns exactly what it would at 100 (SNOPT stops at the same iterate).
         check_resolution: largest end-effector motion [m] between collision-checked configurations.
         speed_fraction: fraction of the velocity limits used by the time parameterisation
             (acceleration limits are scaled by its square). 0.4 keeps the station's gripper tracking
