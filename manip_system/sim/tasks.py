@@ -144,6 +144,43 @@ def support_half_extents(spec: ObjectSpec, scenario: Scenario) -> tuple[float, f
     raise ValueError(f"object {spec.name!r} ({spec.family}) is not a support (hanger or tray)")
 
 
+#: Least gap [m] between a distractor's footprint and its support's (the tray or hanger base seen
+#: from above, pedestal included). Drawn only 16 cm from the support's centre, a distractor could
+#: start inside it: at bottle all-combined seed 616 a sphere sat wedged between the tray's plate,
+#: two rims and the pedestal, and simulating it took 8 times as long as its neighbours' scenes.
+CLUTTER_SUPPORT_GAP = 0.01
+
+
+def support_footprint(spec: ObjectSpec, scenario: Scenario) -> np.ndarray:
+    """``[4, 2]`` the corners (in order around it) of a support's underside projected on the table's
+    plane (the pedestal under a raised support lies inside it)."""
+    corners = _corners(support_half_extents(spec, scenario))[[0, 1, 3, 2]]
+    X = spec.pose.matrix()
+    return (corners @ X[:3, :3].T + X[:3, 3])[:, :2]
+
+
+def footprint_distance(polygon: np.ndarray, p_xy) -> float:
+    """Distance [m] from the point ``p_xy`` to the convex polygon ``[N, 2]`` (0 inside it)."""
+    p = np.asarray(p_xy, dtype=np.float64)
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    edge, rel = b - a, p - a
+    cross = edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0]
+    if np.all(cross >= 0) or np.all(cross <= 0):
+        return 0.0
+    t = np.clip(np.einsum("ij,ij->i", rel, edge) / np.einsum("ij,ij->i", edge, edge), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(rel - t[:, None] * edge, axis=1)))
+
+
+def clutter_radius(spec: ObjectSpec, scenario: Scenario) -> float:
+    """Radius [m] of the circle about a distractor's origin that holds its footprint on the table."""
+    from manip_system.sim.station import make_object
+
+    item = make_object(spec, scenario)
+    if item.kind == "box":
+        return 0.5 * float(np.hypot(item.dims[0], item.dims[1]))
+    return float(item.dims[0])
+
+
 def _corners(half_xy: tuple[float, float], inset: float = 0.0) -> np.ndarray:
     """``[4, 3]`` corners (z = 0) of a rectangle of half sizes ``half_xy`` shrunk by ``inset``."""
     hx, hy = half_xy[0] - inset, half_xy[1] - inset
@@ -437,19 +474,23 @@ def sample_task_scenario(
             spec = _target_clear_of_robot(spec, base, target_range, seed)
         objects.append(spec)
     placed = [np.asarray(o.pose.xyz) for o in objects]
+    target = next(o for o in objects if o.name == target_name)
+    footprint = support_footprint(target, base)
     kinds = UNSEEN_CLUTTER if unseen_clutter else SEEN_CLUTTER
     n = int(rng.integers(num_clutter[0], num_clutter[1] + 1))
     for i in range(n):
         for _ in range(50):
             pose = CLUTTER_RANGE.sample(rng)
-            if _clearance_ok(np.asarray(pose.xyz), placed, 0.16):
+            if not _clearance_ok(np.asarray(pose.xyz), placed, 0.16):
+                continue
+            kind = kinds[int(rng.integers(len(kinds)))]
+            spec = ObjectSpec(name=f"clutter{i}", family=kind, seed=int(rng.integers(2**31)), pose=pose)
+            if footprint_distance(footprint, pose.xyz[:2]) >= clutter_radius(spec, base) + CLUTTER_SUPPORT_GAP:
                 break
         else:
             continue
         placed.append(np.asarray(pose.xyz))
-        kind = kinds[int(rng.integers(len(kinds)))]
-        objects.append(ObjectSpec(name=f"clutter{i}", family=kind, seed=int(rng.integers(2**31)), pose=pose))
-    target = next(o for o in objects if o.name == target_name)
+        objects.append(spec)
     geometry = pedestal_geometry(target.pose.matrix(), support_half_extents(target, base), base.table.top_z)
     if geometry is not None:
         objects += pedestal_specs(target_name, geometry)
