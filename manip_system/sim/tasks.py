@@ -175,10 +175,7 @@ def clutter_radius(spec: ObjectSpec, scenario: Scenario) -> float:
     """Radius [m] of the circle about a distractor's origin that holds its footprint on the table."""
     from manip_system.sim.station import make_object
 
-    item = make_object(spec, scenario)
-    if item.kind == "box":
-        return 0.5 * float(np.hypot(item.dims[0], item.dims[1]))
-    return float(item.dims[0])
+    return make_object(spec, scenario).footprint_radius
 
 
 def _corners(half_xy: tuple[float, float], inset: float = 0.0) -> np.ndarray:

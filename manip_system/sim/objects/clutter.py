@@ -104,6 +104,13 @@ class ClutterItem(ProceduralObject):
     def _volume(self) -> float:
         return self.parts()[0].volume()
 
+    @property
+    def footprint_radius(self) -> float:
+        """Radius [m] of the circle about O's origin that holds the item seen from above."""
+        if self.kind == "box":
+            return 0.5 * float(np.hypot(self.dims[0], self.dims[1]))
+        return float(self.dims[0])  # can and sphere: the radius
+
     def parts(self) -> list[Part]:
         """The single primitive, resting on O's xy plane."""
         d = self.dims
