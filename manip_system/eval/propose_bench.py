@@ -1,4 +1,4 @@
-"""``manip-system bench propose``: offline accuracy of the shipped pose models, no physics.
+"""``manip-system bench propose``: offline accuracy of the shipped (or given) pose models, no physics.
 
 On held-out scenes (demonstrator episodes on seeds and splits never trained on, whose ground truth
 is stored with them), every proposal is compared with the nearest valid target of that scene
@@ -18,21 +18,20 @@ from typing import Any
 
 import numpy as np
 
+from manip_system.core.paths import REPO_ROOT, SHIPPED_CHECKPOINTS
 from manip_system.eval import targets
 from manip_system.learning.dataset import Demo, load_demos
-from manip_system.learning.pose_model import PoseModel
+from manip_system.learning.pose_model import load_task_models
 from manip_system.sim.objects import FAMILIES
 from manip_system.sim.tasks import SPLITS, TASK_OBJECTS
 
-REPO = Path(__file__).resolve().parents[2]
-CHECKPOINTS = REPO / "models" / "checkpoints"
 #: Held-out scene seeds start here (training demonstrations use seeds from 0).
 HELDOUT_SEED = 10_000
 
 
 def checkpoint_path(task: str, stage: str) -> Path:
     """Where the shipped checkpoint of ``task``/``stage`` lives."""
-    return CHECKPOINTS / f"{task}_{stage}.pt"
+    return SHIPPED_CHECKPOINTS / f"{task}_{stage}.pt"
 
 
 def _instance(demo: Demo, name: str):
@@ -107,25 +106,42 @@ def run(
     scenes: int = 50,
     splits: tuple[str, ...] = SPLITS,
     *,
-    cache: str | Path = REPO / "runs" / "heldout",
+    stages: tuple[str, ...] = ("pick", "place"),
+    checkpoints: str | Path | None = None,
+    cache: str | Path = REPO_ROOT / "runs" / "heldout",
     num_candidates: int = 10,
     seed: int = 0,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Evaluate the shipped pick and place models of ``task`` on held-out scenes of each split.
+    """Evaluate the pick and place models of ``task`` on held-out scenes of each split.
+
+    Args:
+        task: the task name.
+        scenes: held-out scenes per split (collected with the demonstrator on first use, cached).
+        splits: the splits to evaluate.
+        stages: the stages to evaluate (both checkpoints must exist all the same).
+        checkpoints: folder holding ``{task}_pick.pt`` and ``{task}_place.pt`` (default: the
+            shipped ones).
+        cache: where held-out scenes are kept.
+        num_candidates: candidates per ``propose`` call (top-10 coverage counts among them).
+        seed: the first call's sampling seed (scene ``i`` uses ``seed + i``).
+        progress: show progress bars while scenes are collected.
 
     Returns:
         ``{"task", "splits": {SPLIT: {"pick": {"top1", "top10_coverage", ...}, "place": {...}}},
         "propose_seconds", ...}``.
     """
-    models = {s: PoseModel.load(checkpoint_path(task, s)) for s in ("pick", "place")}
+    if not stages or set(stages) - {"pick", "place"}:
+        raise ValueError(f"stages must be a non-empty subset of ('pick', 'place'), got {stages!r}")
+    models = load_task_models(task, checkpoints)
     cache = Path(cache)
     report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
     times = []
     for split in splits:
         demos = heldout_scenes(task, split, scenes, cache, progress=progress)
         res = {}
-        for stage, model in models.items():
+        for stage in stages:
+            model = models[stage]
             top1, cover, pos, ang = [], [], [], []
             for i, demo in enumerate(demos):
                 s = demo.stage(stage)
@@ -143,6 +159,7 @@ def run(
                 "top1_position_error_median_m": float(np.median(pos)),
                 "top1_angle_error_median_deg": float(np.median(ang)),
                 "scenes": len(demos),
+                "top1_per_scene": [bool(b) for b in top1],
             }
         report["splits"][split] = res
     report["propose_seconds"] = float(np.median(times)) if times else float("nan")

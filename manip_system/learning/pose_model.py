@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from manip_system.core import types as core_types
+from manip_system.core.paths import SHIPPED_CHECKPOINTS
 from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import STAGES
 from manip_system.learning.diffusion import KernelConfig
@@ -201,6 +202,33 @@ class PoseModel:
         )
         info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
         return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
+
+
+def load_task_models(
+    task: str, checkpoints: str | Path | None = None, **load_kwargs
+) -> dict[str, PoseModel]:
+    """The pick and place models of ``task``: ``{stage: PoseModel}``.
+
+    Args:
+        task: the task name, e.g. "mug_on_hanger".
+        checkpoints: folder holding ``{task}_pick.pt`` and ``{task}_place.pt`` (default:
+            :data:`SHIPPED_CHECKPOINTS`).
+        **load_kwargs: passed to :meth:`PoseModel.load` (``device``, ``sampler``).
+
+    Raises:
+        FileNotFoundError: a checkpoint is missing (the message names it and how to train it).
+    """
+    folder = Path(checkpoints) if checkpoints is not None else SHIPPED_CHECKPOINTS
+    models = {}
+    for stage in STAGES:
+        path = folder / f"{task}_{stage}.pt"
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"no checkpoint {path}; train one with `manip-system train --task {task} --stage {stage} "
+                f"--demos DIR --out {path}` (see README)"
+            )
+        models[stage] = PoseModel.load(path, **load_kwargs)
+    return models
 
 
 def benchmark(*, train_steps: int = 20, seed: int = 0, threads: int = 1) -> dict:

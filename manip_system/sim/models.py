@@ -33,6 +33,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, ModelInstanceIndex, SpatialInertia
 
 from manip_system.core.frames import X_BG
+from manip_system.core.paths import MODELS_DIR
 
 _log = logging.getLogger(__name__)
 
@@ -42,8 +43,7 @@ ENV_VAR = "MANIP_SYSTEM_DRAKE_MODELS"
 FETCH_TIMEOUT_ENV_VAR = "MANIP_SYSTEM_DRAKE_FETCH_TIMEOUT"
 DEFAULT_FETCH_TIMEOUT_S = 30.0
 
-#: The project's ``models/`` folder (a ROS package named ``manip_system``).
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+#: ``models/`` (:data:`~manip_system.core.paths.MODELS_DIR`) is a ROS package of this name.
 PACKAGE_NAME = "manip_system"
 
 IIWA_REL = "iiwa_description/urdf/iiwa14_primitive_collision.urdf"

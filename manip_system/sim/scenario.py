@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from manip_system.core.config import ConfigError, load_dataclass
+from manip_system.core.paths import REPO_ROOT
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 DIAGRAMS_DIR = REPO_ROOT / "diagrams"
 
 #: The iiwa's default joint configuration: gripper above the table centre, pointing down.

@@ -26,6 +26,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
+from manip_system.core.paths import SHIPPED_CHECKPOINTS
 from manip_system.demos.scripted import task_planner_config
 from manip_system.eval import success, targets
 from manip_system.planning.collision import CollisionModel
@@ -50,7 +51,7 @@ from manip_system.systems.supervisor import (
 )
 
 #: The shipped pick and place checkpoints, ``{task}_{stage}.pt``.
-CHECKPOINTS = Path(__file__).resolve().parents[2] / "models" / "checkpoints"
+CHECKPOINTS = SHIPPED_CHECKPOINTS
 #: Minimum lift for pick success [m] and time the object must stay held [s] (issue 7).
 MIN_LIFT, MIN_HOLD = 0.08, 1.0
 #: Time after the supervisor finishes (release and retreat done) before the place is judged [s].
@@ -529,19 +530,10 @@ def run_learned_episode(
         object_file = check_object_file(object_file)
     import torch
 
-    from manip_system.learning.pose_model import PoseModel
+    from manip_system.learning.pose_model import load_task_models
 
     torch.set_num_threads(threads)
-    folder = Path(checkpoints) if checkpoints is not None else CHECKPOINTS
-    models = {}
-    for stage in ("pick", "place"):
-        path = folder / f"{task}_{stage}.pt"
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"no checkpoint {path}; train one with `manip-system train --task {task} --stage {stage} "
-                f"--demos DIR --out {path}` (see README)"
-            )
-        models[stage] = PoseModel.load(path)
+    models = load_task_models(task, checkpoints)
     t0 = time.perf_counter()
     stack = build_full_stack(
         sample_task_scenario(task, seed, split, object_file=object_file),

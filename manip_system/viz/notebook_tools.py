@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from manip_system.core.paths import REPO_ROOT
 from manip_system.core.types import PointCloud
 from manip_system.learning.dataset import Demo
 from manip_system.learning.introspect import Denoising, EquivarianceCheck
@@ -32,7 +33,6 @@ from manip_system.sim.tasks import SPLITS, TASK_OBJECTS, TASKS
 SHORT_ENV = "MANIP_SYSTEM_NOTEBOOK_SHORT"
 #: Environment variable naming the folder the notebooks write into.
 DIR_ENV = "MANIP_SYSTEM_NOTEBOOK_DIR"
-REPO = Path(__file__).resolve().parents[2]
 #: A score model small enough to train 20 steps in seconds (short mode).
 TINY_MODEL = ScoreModelConfig(channels=4, descriptor_channels=4, grasp_channels=4, head_channels=4,
                               scale_points=(48, 16, 8), grasp_points=8)
@@ -128,7 +128,7 @@ def work_dir(name: str, short: bool | None = None) -> Path:
     """A folder for one notebook's files, created if needed: ``ROOT/name``, or ``ROOT/short/name``
     in short mode (so short runs never mix with full ones); ROOT is ``$MANIP_SYSTEM_NOTEBOOK_DIR``
     or ``runs/notebooks``."""
-    root = Path(os.environ[DIR_ENV]) if os.environ.get(DIR_ENV) else REPO / "runs" / "notebooks"
+    root = Path(os.environ[DIR_ENV]) if os.environ.get(DIR_ENV) else REPO_ROOT / "runs" / "notebooks"
     short = short_mode() if short is None else short
     path = (root / "short" if short else root) / name
     path.mkdir(parents=True, exist_ok=True)
@@ -139,7 +139,7 @@ def show_diagram(task: str, station_only: bool = False):
     """The rendered system diagram ``diagrams/TASK[.station].svg`` as an IPython SVG object."""
     from IPython.display import SVG
 
-    path = REPO / "diagrams" / (f"{task}.station.svg" if station_only else f"{task}.svg")
+    path = REPO_ROOT / "diagrams" / (f"{task}.station.svg" if station_only else f"{task}.svg")
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing; run `manip-system diagram` (needs Graphviz)")
     return SVG(filename=str(path))

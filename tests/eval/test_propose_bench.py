@@ -1,0 +1,58 @@
+"""`manip-system bench propose` on given checkpoints and stages, and its errors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from manip_system.cli import main
+from manip_system.eval import propose_bench
+
+torch.set_num_threads(1)
+DATA = Path(__file__).parent / "data"
+
+
+def _cache_of_the_stored_scene(tmp_path: Path) -> Path:
+    """A held-out cache holding only the stored bottle scene (so nothing is collected)."""
+    folder = tmp_path / "heldout" / "bottle_on_tray" / "default"
+    folder.mkdir(parents=True)
+    shutil.copy(DATA / "heldout_bottle_on_tray.npz", folder / "demo_0000.npz")
+    return tmp_path / "heldout"
+
+
+def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
+    ckpts = tmp_path / "ckpts"
+    ckpts.mkdir()
+    for stage in ("pick", "place"):
+        shutil.copy(propose_bench.checkpoint_path("bottle_on_tray", stage), ckpts)
+    report = propose_bench.run(
+        "bottle_on_tray", scenes=1, splits=("default",), stages=("pick",), checkpoints=ckpts,
+        cache=_cache_of_the_stored_scene(tmp_path), seed=0, progress=False,
+    )
+    pick = report["splits"]["default"]["pick"]
+    assert set(report["splits"]["default"]) == {"pick"}
+    # the shipped pick model's top-1 on this scene, seed 0, is a valid grasp (test_shipped_models)
+    assert pick["scenes"] == 1 and pick["top1"] == 1.0 and pick["top1_per_scene"] == [True]
+    assert pick["top1_position_error_median_m"] < 0.01 and pick["top1_angle_error_median_deg"] < 5.0
+    assert report["checkpoints"]["pick"]["checkpoint"] == str(ckpts / "bottle_on_tray_pick.pt")
+    assert 0.0 < report["propose_seconds"] < 60.0
+
+
+def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys) -> None:
+    with pytest.raises(ValueError, match="stages must be a non-empty subset"):
+        propose_bench.run("bottle_on_tray", stages=("grasp",), cache=tmp_path, progress=False)
+    only_pick = tmp_path / "only_pick"
+    only_pick.mkdir()
+    shutil.copy(propose_bench.checkpoint_path("bottle_on_tray", "pick"), only_pick)
+    for argv, message in (
+        (["--checkpoints", str(tmp_path / "none")], "is not a folder"),
+        (["--checkpoints", str(only_pick)], "bottle_on_tray_place.pt; train one with"),
+    ):
+        assert main(["bench", "propose", "--task", "bottle_on_tray", *argv, "--json"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err
+    assert main(["bench", "sim", "--checkpoints", str(only_pick)]) == 2
+    assert "apply to `bench propose` only" in capsys.readouterr().err
