@@ -48,12 +48,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
         kwargs = {"task": args.task or "mug_on_hanger", "scenes": args.scenes, "progress": not args.json}
         if args.split:
             kwargs["splits"] = (args.split,)
+        if args.stage:
+            kwargs["stages"] = (args.stage,)
         if args.checkpoints:
             if not Path(args.checkpoints).is_dir():
                 raise CliError(f"--checkpoints {args.checkpoints} is not a folder")
             kwargs["checkpoints"] = args.checkpoints
-    elif args.task or args.split or args.scenes != 50 or args.checkpoints:
-        raise CliError("--task, --split, --scenes and --checkpoints apply to `bench propose` only")
+    elif args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints:
+        raise CliError("--task, --split, --stage, --scenes and --checkpoints apply to `bench propose` only")
     result = _load(BENCHMARKS[args.name][0])(**kwargs)
     _print_result(result, args.json)
     return 0
@@ -238,6 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--task", choices=TASKS, help="propose: the task (default mug_on_hanger)")
     bench.add_argument("--split", choices=SPLITS, help="propose: one split (default: all)")
+    bench.add_argument("--stage", choices=("pick", "place"), help="propose: one stage (default: both)")
     bench.add_argument("--scenes", type=int, default=50, help="propose: held-out scenes per split")
     bench.add_argument("--checkpoints", metavar="DIR",
                        help="propose: folder of {task}_{pick,place}.pt (default: the shipped ones)")

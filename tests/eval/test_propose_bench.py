@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -54,5 +55,22 @@ def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys
         assert main(["bench", "propose", "--task", "bottle_on_tray", *argv, "--json"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
-    assert main(["bench", "sim", "--checkpoints", str(only_pick)]) == 2
-    assert "apply to `bench propose` only" in capsys.readouterr().err
+    for other in (["--checkpoints", str(only_pick)], ["--stage", "pick"]):
+        assert main(["bench", "sim", *other]) == 2
+        assert "apply to `bench propose` only" in capsys.readouterr().err
+
+
+def test_bench_cli_stage_and_checkpoints_reach_the_report(tmp_path: Path, monkeypatch, capsys) -> None:
+    seen = {}
+
+    def fake_run(**kwargs):
+        seen.update(kwargs)
+        return {"task": kwargs["task"]}
+
+    monkeypatch.setattr(propose_bench, "run", fake_run)
+    argv = ["bench", "propose", "--task", "bottle_on_tray", "--stage", "place", "--split", "default",
+            "--scenes", "3", "--checkpoints", str(tmp_path), "--json"]
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out) == {"task": "bottle_on_tray"}
+    assert seen == {"task": "bottle_on_tray", "scenes": 3, "progress": False, "splits": ("default",),
+                    "stages": ("place",), "checkpoints": str(tmp_path)}
