@@ -18,20 +18,15 @@ from typing import Any
 
 import numpy as np
 
-from manip_system.core.paths import REPO_ROOT, SHIPPED_CHECKPOINTS
+from manip_system.core.paths import REPO_ROOT
 from manip_system.eval import targets
-from manip_system.learning.dataset import Demo, load_demos
+from manip_system.learning.dataset import STAGES, Demo, load_demos
 from manip_system.learning.pose_model import load_task_models
 from manip_system.sim.objects import FAMILIES
 from manip_system.sim.tasks import SPLITS, TASK_OBJECTS
 
 #: Held-out scene seeds start here (training demonstrations use seeds from 0).
 HELDOUT_SEED = 10_000
-
-
-def checkpoint_path(task: str, stage: str) -> Path:
-    """Where the shipped checkpoint of ``task``/``stage`` lives."""
-    return SHIPPED_CHECKPOINTS / f"{task}_{stage}.pt"
 
 
 def _instance(demo: Demo, name: str):
@@ -106,7 +101,7 @@ def run(
     scenes: int = 50,
     splits: tuple[str, ...] = SPLITS,
     *,
-    stages: tuple[str, ...] = ("pick", "place"),
+    stages: tuple[str, ...] = STAGES,
     checkpoints: str | Path | None = None,
     cache: str | Path = REPO_ROOT / "runs" / "heldout",
     num_candidates: int = 10,
@@ -119,9 +114,9 @@ def run(
         task: the task name.
         scenes: held-out scenes per split (collected with the demonstrator on first use, cached).
         splits: the splits to evaluate.
-        stages: the stages to evaluate (both checkpoints must exist all the same).
-        checkpoints: folder holding ``{task}_pick.pt`` and ``{task}_place.pt`` (default: the
-            shipped ones).
+        stages: the stages to evaluate (only their checkpoints are loaded).
+        checkpoints: folder holding ``{task}_{stage}.pt`` for those stages (default: the shipped
+            ones).
         cache: where held-out scenes are kept.
         num_candidates: candidates per ``propose`` call (top-10 coverage counts among them).
         seed: the first call's sampling seed (scene ``i`` uses ``seed + i``).
@@ -131,17 +126,16 @@ def run(
         ``{"task", "splits": {SPLIT: {"pick": {"top1", "top10_coverage", ...}, "place": {...}}},
         "propose_seconds", ...}``.
     """
-    if not stages or set(stages) - {"pick", "place"}:
-        raise ValueError(f"stages must be a non-empty subset of ('pick', 'place'), got {stages!r}")
-    models = load_task_models(task, checkpoints)
+    if not stages or set(stages) - set(STAGES):
+        raise ValueError(f"stages must be a non-empty subset of {STAGES}, got {stages!r}")
+    models = load_task_models(task, checkpoints, stages=tuple(stages))
     cache = Path(cache)
     report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
     times = []
     for split in splits:
         demos = heldout_scenes(task, split, scenes, cache, progress=progress)
         res = {}
-        for stage in stages:
-            model = models[stage]
+        for stage, model in models.items():
             top1, cover, pos, ang = [], [], [], []
             for i, demo in enumerate(demos):
                 s = demo.stage(stage)
@@ -165,6 +159,6 @@ def run(
     report["propose_seconds"] = float(np.median(times)) if times else float("nan")
     report["num_candidates"] = num_candidates
     report["checkpoints"] = {s: m.info for s, m in models.items()}
-    report["sampler"] = str(models["pick"].sampler)
+    report["sampler"] = str(next(iter(models.values())).sampler)
     report["machine"] = {"python": platform.python_version(), "cpu": platform.machine()}
     return report

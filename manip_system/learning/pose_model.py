@@ -204,24 +204,31 @@ class PoseModel:
         return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
 
 
+def checkpoint_path(task: str, stage: str, checkpoints: str | Path | None = None) -> Path:
+    """The checkpoint file of ``task``/``stage``, ``{task}_{stage}.pt`` in the folder
+    ``checkpoints`` (default: :data:`SHIPPED_CHECKPOINTS`)."""
+    folder = Path(checkpoints) if checkpoints is not None else SHIPPED_CHECKPOINTS
+    return folder / f"{task}_{stage}.pt"
+
+
 def load_task_models(
-    task: str, checkpoints: str | Path | None = None, **load_kwargs
+    task: str, checkpoints: str | Path | None = None, *, stages: tuple[str, ...] = STAGES, **load_kwargs
 ) -> dict[str, PoseModel]:
-    """The pick and place models of ``task``: ``{stage: PoseModel}``.
+    """The models of ``task``, ``{stage: PoseModel}`` (pick and place by default).
 
     Args:
         task: the task name, e.g. "mug_on_hanger".
-        checkpoints: folder holding ``{task}_pick.pt`` and ``{task}_place.pt`` (default:
+        checkpoints: folder holding ``{task}_{stage}.pt`` for each stage (default:
             :data:`SHIPPED_CHECKPOINTS`).
+        stages: the stages to load.
         **load_kwargs: passed to :meth:`PoseModel.load` (``device``, ``sampler``).
 
     Raises:
         FileNotFoundError: a checkpoint is missing (the message names it and how to train it).
     """
-    folder = Path(checkpoints) if checkpoints is not None else SHIPPED_CHECKPOINTS
     models = {}
-    for stage in STAGES:
-        path = folder / f"{task}_{stage}.pt"
+    for stage in stages:
+        path = checkpoint_path(task, stage, checkpoints)
         if not path.is_file():
             raise FileNotFoundError(
                 f"no checkpoint {path}; train one with `manip-system train --task {task} --stage {stage} "

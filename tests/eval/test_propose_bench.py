@@ -11,6 +11,7 @@ import torch
 
 from manip_system.cli import main
 from manip_system.eval import propose_bench
+from manip_system.learning.pose_model import checkpoint_path
 
 torch.set_num_threads(1)
 DATA = Path(__file__).parent / "data"
@@ -28,7 +29,7 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
     ckpts = tmp_path / "ckpts"
     ckpts.mkdir()
     for stage in ("pick", "place"):
-        shutil.copy(propose_bench.checkpoint_path("bottle_on_tray", stage), ckpts)
+        shutil.copy(checkpoint_path("bottle_on_tray", stage), ckpts)
     report = propose_bench.run(
         "bottle_on_tray", scenes=1, splits=("default",), stages=("pick",), checkpoints=ckpts,
         cache=_cache_of_the_stored_scene(tmp_path), seed=0, progress=False,
@@ -47,7 +48,7 @@ def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys
         propose_bench.run("bottle_on_tray", stages=("grasp",), cache=tmp_path, progress=False)
     only_pick = tmp_path / "only_pick"
     only_pick.mkdir()
-    shutil.copy(propose_bench.checkpoint_path("bottle_on_tray", "pick"), only_pick)
+    shutil.copy(checkpoint_path("bottle_on_tray", "pick"), only_pick)
     for argv, message in (
         (["--checkpoints", str(tmp_path / "none")], "is not a folder"),
         (["--checkpoints", str(only_pick)], "bottle_on_tray_place.pt; train one with"),

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 import torch
 
-from manip_system.eval.propose_bench import checkpoint_path, moved_scene, stage_errors
+from manip_system.eval.propose_bench import moved_scene, stage_errors
 from manip_system.learning.dataset import load_demo
-from manip_system.learning.pose_model import PoseModel
+from manip_system.learning.pose_model import PoseModel, checkpoint_path
 
 torch.set_num_threads(1)
 DATA = Path(__file__).parent / "data"
