@@ -54,8 +54,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
             if not Path(args.checkpoints).is_dir():
                 raise CliError(f"--checkpoints {args.checkpoints} is not a folder")
             kwargs["checkpoints"] = args.checkpoints
-    elif args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints:
-        raise CliError("--task, --split, --stage, --scenes and --checkpoints apply to `bench propose` only")
+        if args.threads is not None:
+            if args.threads < 1:
+                raise CliError(f"--threads must be >= 1, got {args.threads}")
+            kwargs["threads"] = args.threads
+    elif args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints or args.threads:
+        raise CliError(
+            "--task, --split, --stage, --scenes, --checkpoints and --threads apply to `bench propose` only"
+        )
     result = _load(BENCHMARKS[args.name][0])(**kwargs)
     _print_result(result, args.json)
     return 0
@@ -244,6 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--scenes", type=int, default=50, help="propose: held-out scenes per split")
     bench.add_argument("--checkpoints", metavar="DIR",
                        help="propose: folder of {task}_{pick,place}.pt (default: the shipped ones)")
+    bench.add_argument("--threads", type=int, metavar="N",
+                       help="propose: torch threads (default: one per core; give 1 beside other jobs)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench)
     return parser

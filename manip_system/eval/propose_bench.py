@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from manip_system.core.paths import REPO_ROOT
 from manip_system.eval import targets
@@ -106,6 +107,7 @@ def run(
     cache: str | Path = REPO_ROOT / "runs" / "heldout",
     num_candidates: int = 10,
     seed: int = 0,
+    threads: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Evaluate the pick and place models of ``task`` on held-out scenes of each split.
@@ -120,6 +122,9 @@ def run(
         cache: where held-out scenes are kept.
         num_candidates: candidates per ``propose`` call (top-10 coverage counts among them).
         seed: the first call's sampling seed (scene ``i`` uses ``seed + i``).
+        threads: torch threads for proposing (default: torch's own, one per core). Give 1 when
+            several benchmarks or episodes share the cores: two processes of two threads each on
+            two cores took a median 12.5 s a call against about 1.5 s.
         progress: show progress bars while scenes are collected.
 
     Returns:
@@ -128,6 +133,10 @@ def run(
     """
     if not stages or set(stages) - set(STAGES):
         raise ValueError(f"stages must be a non-empty subset of {STAGES}, got {stages!r}")
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        torch.set_num_threads(threads)
     models = load_task_models(task, checkpoints, stages=tuple(stages))
     cache = Path(cache)
     report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
@@ -160,5 +169,6 @@ def run(
     report["num_candidates"] = num_candidates
     report["checkpoints"] = {s: m.info for s, m in models.items()}
     report["sampler"] = str(next(iter(models.values())).sampler)
-    report["machine"] = {"python": platform.python_version(), "cpu": platform.machine()}
+    report["machine"] = {"python": platform.python_version(), "cpu": platform.machine(),
+                         "torch_threads": torch.get_num_threads()}
     return report

@@ -32,7 +32,7 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
         shutil.copy(checkpoint_path("bottle_on_tray", stage), ckpts)
     report = propose_bench.run(
         "bottle_on_tray", scenes=1, splits=("default",), stages=("pick",), checkpoints=ckpts,
-        cache=_cache_of_the_stored_scene(tmp_path), seed=0, progress=False,
+        cache=_cache_of_the_stored_scene(tmp_path), seed=0, threads=1, progress=False,
     )
     pick = report["splits"]["default"]["pick"]
     assert set(report["splits"]["default"]) == {"pick"}
@@ -41,22 +41,26 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
     assert pick["top1_position_error_median_m"] < 0.01 and pick["top1_angle_error_median_deg"] < 5.0
     assert report["checkpoints"]["pick"]["checkpoint"] == str(ckpts / "bottle_on_tray_pick.pt")
     assert 0.0 < report["propose_seconds"] < 60.0
+    assert report["machine"]["torch_threads"] == 1
 
 
 def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys) -> None:
     with pytest.raises(ValueError, match="stages must be a non-empty subset"):
         propose_bench.run("bottle_on_tray", stages=("grasp",), cache=tmp_path, progress=False)
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        propose_bench.run("bottle_on_tray", threads=0, cache=tmp_path, progress=False)
     only_pick = tmp_path / "only_pick"
     only_pick.mkdir()
     shutil.copy(checkpoint_path("bottle_on_tray", "pick"), only_pick)
     for argv, message in (
         (["--checkpoints", str(tmp_path / "none")], "is not a folder"),
         (["--checkpoints", str(only_pick)], "bottle_on_tray_place.pt; train one with"),
+        (["--threads", "0"], "--threads must be >= 1, got 0"),
     ):
         assert main(["bench", "propose", "--task", "bottle_on_tray", *argv, "--json"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
-    for other in (["--checkpoints", str(only_pick)], ["--stage", "pick"]):
+    for other in (["--checkpoints", str(only_pick)], ["--stage", "pick"], ["--threads", "1"]):
         assert main(["bench", "sim", *other]) == 2
         assert "apply to `bench propose` only" in capsys.readouterr().err
 
@@ -70,8 +74,8 @@ def test_bench_cli_stage_and_checkpoints_reach_the_report(tmp_path: Path, monkey
 
     monkeypatch.setattr(propose_bench, "run", fake_run)
     argv = ["bench", "propose", "--task", "bottle_on_tray", "--stage", "place", "--split", "default",
-            "--scenes", "3", "--checkpoints", str(tmp_path), "--json"]
+            "--scenes", "3", "--checkpoints", str(tmp_path), "--threads", "1", "--json"]
     assert main(argv) == 0
     assert json.loads(capsys.readouterr().out) == {"task": "bottle_on_tray"}
     assert seen == {"task": "bottle_on_tray", "scenes": 3, "progress": False, "splits": ("default",),
-                    "stages": ("place",), "checkpoints": str(tmp_path)}
+                    "stages": ("place",), "checkpoints": str(tmp_path), "threads": 1}
