@@ -133,12 +133,30 @@ def run(
     """
     if not stages or set(stages) - set(STAGES):
         raise ValueError(f"stages must be a non-empty subset of {STAGES}, got {stages!r}")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    previous = torch.get_num_threads()
     if threads is not None:
-        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
         torch.set_num_threads(threads)
+    try:  # the thread count is process-wide: give the caller's back
+        return _evaluate(task, scenes, splits, stages, checkpoints, Path(cache), num_candidates, seed, progress)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _evaluate(
+    task: str,
+    scenes: int,
+    splits: tuple[str, ...],
+    stages: tuple[str, ...],
+    checkpoints: str | Path | None,
+    cache: Path,
+    num_candidates: int,
+    seed: int,
+    progress: bool,
+) -> dict[str, Any]:
+    """The body of :func:`run`, its arguments checked."""
     models = load_task_models(task, checkpoints, stages=tuple(stages))
-    cache = Path(cache)
     report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
     times = []
     for split in splits:
