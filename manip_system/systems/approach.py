@@ -95,8 +95,13 @@ def rank_approaches(
         if len(near) == 0:
             out.append((d, 0))
             continue
-        swept = (p_W[None] - shifts[:, None, None] * d).reshape(-1, 3)
-        swept = swept[_in_box(swept, near.min(axis=0) - radius, near.max(axis=0) + radius)]
+        lo, hi = near.min(axis=0) - radius, near.max(axis=0) + radius
+        # Sweep only the moving points whose sweep can enter that box (a box grown by the sweep and a
+        # margin over rounding): the points kept below are the same, in the same order, as from all.
+        span = np.stack([-shifts[0] * d, -shifts[-1] * d])
+        src = p_W[_in_box(p_W, lo - span.max(axis=0) - 1e-6, hi - span.min(axis=0) + 1e-6)]
+        swept = (src[None] - shifts[:, None, None] * d).reshape(-1, 3)
+        swept = swept[_in_box(swept, lo, hi)]
         if len(swept) == 0:
             out.append((d, 0))
             continue

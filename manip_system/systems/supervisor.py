@@ -373,6 +373,7 @@ class _PlaceSearch:
         self.planner, self.q_cmd, self.held, self.cloud, self.grasp = planner, q_cmd, held, cloud, grasp_xyz_G
         self._done: dict = {}
         self._inside: dict = {}  # points inside the fixtures, per (pose, approach)
+        self.approaches: dict = {}  # ranked approach directions, per (pose, hint): see Supervisor._approaches
 
     def plan(self, X_WG: np.ndarray, approach_W: np.ndarray, limit: int | None,
              preplace_offset: float | None = None) -> tuple[Plan | Rejection, bool]:
@@ -899,12 +900,12 @@ class Supervisor(LeafSystem):
             if exact:
                 approaches = [h]
             elif along is not None and (moved or cfg.place_along_peg):
-                others = [d for d in self._approaches(X_t, s, h) if float(d @ along) < _SAME_DIRECTION_COS]
+                others = [d for d in self._approaches(X_t, s, h, search) if float(d @ along) < _SAME_DIRECTION_COS]
                 # a turned release: the peg's direction and the best other; as proposed: the peg's,
                 # then every direction it would have had without it
                 approaches = [along] + (others[: cfg.num_approaches - 1] if moved else others)
             else:
-                approaches = self._approaches(X_t, s, h)
+                approaches = self._approaches(X_t, s, h, search)
             if along is not None and cfg.place_peg_cone_deg is not None and not off_peg and not exact:
                 cos_cone = np.cos(np.radians(cfg.place_peg_cone_deg))
                 inside = [u for u in approaches if float(u @ along) >= cos_cone]
@@ -1061,10 +1062,18 @@ class Supervisor(LeafSystem):
             info["approach_hint_W"] = hint
         return PoseProposals(X, proposals.scores, proposals.stage, info)
 
-    def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
+    def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None,
+                    search: _PlaceSearch) -> list[np.ndarray]:
         """Directions of the final placing motion to try at ``X_WG``: the least blocked of the fixed
         set; with a ``hint``, the least blocked around it first and the fixed set's best last (a
-        pre-place pose along the hint may be out of reach)."""
+        pre-place pose along the hint may be out of reach). Kept in ``search`` (its clouds are
+        fixed): a search asks again for the same pose when it comes back to a candidate."""
+        key = (np.asarray(X_WG, dtype=np.float64).tobytes(), None if hint is None else np.asarray(hint).tobytes())
+        if key not in search.approaches:
+            search.approaches[key] = self._rank_approaches(X_WG, s, hint)
+        return list(search.approaches[key])
+
+    def _rank_approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None) -> list[np.ndarray]:
         n, offset = self.config.num_approaches, self.planner.config.preplace_offset
         fixed = [d for d, _ in rank_approaches(X_WG, s.grasp.xyz, s.scene.xyz, offset=offset)]
         if hint is None:
