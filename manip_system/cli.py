@@ -67,7 +67,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+_REFINE_HELP = "refine and rank the pick proposals on the demonstrations' scene patches (pick checkpoints holding them)"
+
+
+def _check_refine(args: argparse.Namespace) -> None:
+    if args.scripted and args.refine_picks:
+        raise CliError("--refine-picks needs the learned policy (drop --scripted)")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    _check_refine(args)
     if args.scripted and args.object_file:
         raise CliError("--object-file needs the learned policy (drop --scripted): the scripted policy "
                        "grasps the procedural mug's rim or bottle's cap")
@@ -81,7 +90,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         run = _load("manip_system.systems.full_stack:run_learned_episode")
         result = run(args.task, args.seed, split=args.split, checkpoints=args.checkpoints,
-                     meshcat=meshcat, record=args.record, object_file=args.object_file)
+                     meshcat=meshcat, record=args.record, object_file=args.object_file,
+                     refine_picks=args.refine_picks)
     _print_result(result, args.json)
     return 0 if result.get("success") else 1
 
@@ -152,10 +162,21 @@ def cmd_templates(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_patches(args: argparse.Namespace) -> int:
+    if not Path(args.checkpoint).is_file():
+        raise CliError(f"--checkpoint {args.checkpoint} is not a file")
+    attach = _load("manip_system.learning.train:attach_patches")
+    n = attach(args.checkpoint, _demos(args.demos, None), other_demos=args.other_demos)
+    print(f"{args.checkpoint}: {n} demonstration scene patches stored")
+    return 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
+    _check_refine(args)
     evaluate = _load("manip_system.eval.runner:evaluate")
     report = evaluate(args.task, args.split, args.episodes, args.out, workers=args.workers, seed=args.seed,
                       scripted=args.scripted, checkpoints=args.checkpoints, object_file=args.object_file,
+                      refine_picks=args.refine_picks,
                       progress=not args.json)
     if args.json:
         print(json.dumps(report["summary"], default=float))
@@ -184,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--split", choices=SPLITS, default="default", help="scene distribution")
     run.add_argument("--scripted", action="store_true", help="ground-truth scripted grasp and place")
     run.add_argument("--checkpoints", metavar="DIR", help="folder of {task}_{pick,place}.pt (default: models/checkpoints)")
+    run.add_argument("--refine-picks", action="store_true", help=_REFINE_HELP)
     run.add_argument("--meshcat", action="store_true", help="show the episode in Meshcat (localhost)")
     run.add_argument("--record", metavar="FILE.html", help="write a standalone Meshcat recording")
     run.add_argument("--object-file", metavar="PATH",
@@ -222,6 +244,17 @@ def build_parser() -> argparse.ArgumentParser:
     tpl.add_argument("--demos", required=True, metavar="DIR", help="the demos it was trained on")
     tpl.set_defaults(func=cmd_templates)
 
+    pat = sub.add_parser(
+        "patches",
+        help="store the demonstrations' local scene patches in a pick checkpoint, to refine and rank "
+             "its proposals on (train does it)",
+    )
+    pat.add_argument("--checkpoint", required=True, metavar="CKPT", help="pick checkpoint to update")
+    pat.add_argument("--demos", required=True, metavar="DIR", help="demonstrations of its task")
+    pat.add_argument("--other-demos", action="store_true",
+                     help="allow demonstrations other than the ones it was trained on (their fingerprint is stored)")
+    pat.set_defaults(func=cmd_patches)
+
     ev = sub.add_parser("eval", help="run many episodes and write a Table-1 style report")
     ev.add_argument("--task", choices=TASKS, required=True)
     ev.add_argument("--split", choices=SPLITS, default="default")
@@ -231,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, metavar="DIR", help="results.json, results.md (resumes)")
     ev.add_argument("--scripted", action="store_true", help="evaluate the ground-truth scripted policy")
     ev.add_argument("--checkpoints", metavar="DIR", help="learned policy checkpoints (default: shipped)")
+    ev.add_argument("--refine-picks", action="store_true", help=_REFINE_HELP)
     ev.add_argument("--object-file", metavar="PATH",
                     help="SDF/URDF/OBJ model that replaces the task's mug or bottle (learned policy only)")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -85,12 +85,13 @@ class PoseProposals:
     def __len__(self) -> int:
         return int(self.X_WG.shape[0])
 
-    def take(self, index) -> PoseProposals:
+    def take(self, index, scores=None) -> PoseProposals:
         """The candidates at ``index`` (ints, in the given order, which must keep the scores
         non-increasing, e.g. a subsequence); per-candidate ``info`` entries (lists, tuples or arrays
-        of length K) follow them, the rest is copied."""
+        of length K) follow them, the rest is copied. ``scores`` (one per index, non-increasing)
+        replaces the taken candidates' scores, for a new ranking."""
         idx = np.asarray(index, dtype=np.int64).reshape(-1)
         K = len(self)
         info = {k: ([v[i] for i in idx] if isinstance(v, (list, tuple, np.ndarray)) and len(v) == K else v)
                 for k, v in self.info.items()}
-        return PoseProposals(self.X_WG[idx], self.scores[idx], self.stage, info)
+        return PoseProposals(self.X_WG[idx], self.scores[idx] if scores is None else scores, self.stage, info)

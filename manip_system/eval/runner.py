@@ -47,7 +47,7 @@ def _episode(job: dict) -> dict:
             from manip_system.systems.full_stack import run_learned_episode
 
             out = run_learned_episode(job["task"], job["seed"], split=job["split"], checkpoints=job["checkpoints"],
-                                      object_file=job.get("object_file"))
+                                      object_file=job.get("object_file"), refine_picks=job.get("refine_picks", False))
     except Exception as e:  # one broken episode must not end the evaluation
         out = {"success": False, "pick_success": False, "place_success": False, "outcome": "ERROR",
                "reason": f"{type(e).__name__}: {e}", "timings": {}}
@@ -130,6 +130,7 @@ def evaluate(
     scripted: bool = False,
     checkpoints: str | None = None,
     object_file: str | Path | None = None,
+    refine_picks: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``task`` on ``split`` (scene seeds ``seed .. seed+episodes-1``).
@@ -139,6 +140,8 @@ def evaluate(
         checkpoints: folder of the learned policy's checkpoints (default: the shipped ones).
         object_file: a model file (SDF/URDF/OBJ/...) that replaces the task's object in every
             episode (``sample_task_scenario``); checked before any episode runs.
+        refine_picks: refine the pick proposals on the demonstrations' scene patches
+            (``run_learned_episode``).
 
     Returns:
         The ``results.json`` content.
@@ -178,7 +181,7 @@ def evaluate(
                 done[e["seed"]] = e
     seeds = [seed + i for i in range(episodes)]
     jobs = [{"task": task, "split": split, "seed": s, "scripted": scripted, "checkpoints": checkpoints,
-             "object_file": object_file} for s in seeds if s not in done]
+             "object_file": object_file, "refine_picks": refine_picks} for s in seeds if s not in done]
     bar = tqdm(total=episodes, initial=episodes - len(jobs), desc=f"eval {task}/{split}", unit="ep",
                disable=not progress)
     with log.open("a") as f:

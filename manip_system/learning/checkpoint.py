@@ -18,7 +18,12 @@ classes, no code). Its top-level dict (format ``manip_system.PoseCheckpoint`` ve
 - ``templates`` (optional): the demonstration templates of the final model
   (:meth:`~manip_system.learning.templates.DemoTemplates.state`: ``points``, ``weights``,
   ``descriptors``, ``time``), which the ranking's template-energy bonus uses; a file without them
-  loads and ranks without that bonus.
+  loads and ranks without that bonus;
+- ``patches`` and ``patches_fingerprint`` (optional, pick models): the demonstrations' local scene
+  patches (:meth:`~manip_system.learning.refine.DemoPatches.state`: ``points``, ``offsets``,
+  ``config``) that proposals are refined and ranked on, and the fingerprint of the demonstrations
+  they were cut from (the training ones, or a recollection of them); a file without them proposes
+  unrefined.
 """
 
 from __future__ import annotations
@@ -50,6 +55,8 @@ class Checkpoint:
         losses: ``[step]`` per-step training losses (float64).
         train_state: JSON-ready extras (``ema_loss``, ``wall_s``).
         templates: demonstration templates as plain tensors, or None.
+        patches: demonstration scene patches as plain tensors, or None.
+        patches_fingerprint: fingerprint of the demonstrations the patches come from, or None.
     """
 
     task: str
@@ -63,6 +70,8 @@ class Checkpoint:
     losses: torch.Tensor = field(default_factory=lambda: torch.zeros(0))
     train_state: dict = field(default_factory=dict)
     templates: dict[str, torch.Tensor] | None = None
+    patches: dict[str, torch.Tensor] | None = None
+    patches_fingerprint: str | None = None
 
 
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> None:
@@ -87,6 +96,9 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> None:
         payload["rng"] = ckpt.rng.cpu()
     if ckpt.templates is not None:
         payload["templates"] = {k: v.detach().cpu().contiguous() for k, v in ckpt.templates.items()}
+    if ckpt.patches is not None:
+        payload["patches"] = {k: v.detach().cpu().contiguous() for k, v in ckpt.patches.items()}
+        payload["patches_fingerprint"] = str(ckpt.patches_fingerprint)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)
@@ -125,6 +137,8 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
             losses=data.get("losses", torch.zeros(0)),
             train_state=json.loads(data.get("train_state_json", "{}")),
             templates=data.get("templates"),
+            patches=data.get("patches"),
+            patches_fingerprint=data.get("patches_fingerprint"),
         )
     except (KeyError, TypeError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: incomplete checkpoint ({type(e).__name__}: {e})") from e

@@ -10,11 +10,14 @@ API (fixed, issue 6)::
 ``scene`` is the observed scene cloud O_s in the world frame W, ``grasp`` the grasp cloud O_e in the
 gripper frame G (:mod:`manip_system.core.frames`). The sampler is :data:`~manip_system.learning.
 sampler.FAST` unless another :class:`~manip_system.learning.sampler.SamplerConfig` is given (for
-example :data:`~manip_system.learning.sampler.FULL`).
+example :data:`~manip_system.learning.sampler.FULL`). A model whose checkpoint holds the
+demonstrations' scene patches (pick models, :mod:`manip_system.learning.refine`) then refines the
+sampled candidates on them and ranks them by the fit (``scores`` = minus the fit's residual).
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +29,10 @@ from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import STAGES
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
+from manip_system.learning.refine import DemoPatches, refine_poses
 from manip_system.learning.sampler import FAST, SamplerConfig, ScoreFunction, sample_poses
 from manip_system.learning.templates import DemoTemplates
-from manip_system.learning.train import config_from_dict, score_model_from_checkpoint
+from manip_system.learning.train import config_from_dict, load_patches, score_model_from_checkpoint
 
 
 def _check_cloud(cloud: object, name: str, frame: str) -> core_types.PointCloud:
@@ -66,6 +70,10 @@ class PoseModel:
         info: JSON-ready facts about the model (checkpoint path, step, fingerprint, ...).
         templates: demonstration templates (:mod:`~manip_system.learning.templates`) for the
             ranking's template-energy bonus, or None (ranking without it).
+        patches: the demonstrations' local scene patches (:mod:`~manip_system.learning.refine`):
+            the sampled candidates are then refined on them and ranked by how well they fit; None
+            (the default), or ``refine=False``: the sampler's candidates and ranking as they are.
+        refine: use ``patches`` when there are any.
     """
 
     def __init__(
@@ -78,6 +86,8 @@ class PoseModel:
         sampler: SamplerConfig = FAST,
         info: dict | None = None,
         templates: DemoTemplates | None = None,
+        patches: DemoPatches | None = None,
+        refine: bool = True,
     ) -> None:
         if stage not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
@@ -91,6 +101,10 @@ class PoseModel:
         if templates is not None and not isinstance(templates, DemoTemplates):
             raise ValueError(f"templates must be DemoTemplates or None, got {type(templates).__name__}")
         self.templates = templates
+        if patches is not None and not isinstance(patches, DemoPatches):
+            raise ValueError(f"patches must be DemoPatches or None, got {type(patches).__name__}")
+        self.patches = patches
+        self.refine = bool(refine)
         self.info = dict(info or {})
 
     @classmethod
@@ -120,12 +134,14 @@ class PoseModel:
                 templates = DemoTemplates.from_state(ckpt.templates)
             except ValueError as e:
                 raise ValueError(f"{path}: templates do not load: {e}") from e
+        patches = load_patches(ckpt, path)
         info = {
             "checkpoint": str(path),
             "step": ckpt.step,
             "fingerprint": ckpt.fingerprint,
             "final_loss": (ckpt.train_state.get("ema_losses") or [None])[-1],
             "templates": len(templates) if templates is not None else 0,
+            "patches": len(patches) if patches is not None else 0,
         }
         return cls(
             model,
@@ -135,6 +151,7 @@ class PoseModel:
             sampler=sampler,
             info=info,
             templates=templates,
+            patches=patches,
         )
 
     @property
@@ -143,15 +160,16 @@ class PoseModel:
 
     def with_sampler(self, sampler: SamplerConfig) -> PoseModel:
         """The same model with other sampler settings (e.g. :data:`~manip_system.learning.sampler.FULL`)."""
-        return PoseModel(
-            self.model,
-            stage=self.stage,
-            task=self.task,
-            kernel=self.kernel,
-            sampler=sampler,
-            info=self.info,
-            templates=self.templates,
-        )
+        return self._replace(sampler=sampler)
+
+    def with_refinement(self, refine: bool) -> PoseModel:
+        """The same model refining on its patches (True) or proposing as sampled (False)."""
+        return self._replace(refine=refine)
+
+    def _replace(self, **kw) -> PoseModel:
+        args = dict(stage=self.stage, task=self.task, kernel=self.kernel, sampler=self.sampler, info=self.info,
+                    templates=self.templates, patches=self.patches, refine=self.refine)
+        return PoseModel(self.model, **{**args, **kw})
 
     def propose(
         self,
@@ -201,7 +219,25 @@ class PoseModel:
             templates=self.templates,
         )
         info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
-        return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
+        out = core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
+        if self.patches is None or not self.refine:
+            return out
+        return refined_proposals(out, scene.xyz, self.patches)
+
+
+def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
+                      patches: DemoPatches) -> core_types.PoseProposals:
+    """``proposals`` refined on ``patches`` (:func:`~manip_system.learning.refine.refine_poses`) and
+    ranked by the fit, best first; ``scores`` become ``-residual`` [m²], the sampler's scores move to
+    ``info["sampler_scores"]`` and the corrections to ``info["refine_shift_m"]`` / ``["refine_turn_rad"]``."""
+    t0 = time.perf_counter()
+    r = refine_poses(proposals.X_WG, scene_xyz_W, patches)
+    info = dict(proposals.info, sampler_scores=proposals.scores.tolist(), refine_shift_m=r.shift.tolist(),
+                refine_turn_rad=r.turn.tolist(), refine_patch=r.patch.tolist())
+    info["refine_seconds"] = time.perf_counter() - t0
+    refined = core_types.PoseProposals(X_WG=r.X_WG, scores=proposals.scores, stage=proposals.stage, info=info)
+    order = np.argsort(r.residual, kind="stable")
+    return refined.take(order, scores=-r.residual[order])
 
 
 def checkpoint_path(task: str, stage: str, checkpoints: str | Path | None = None) -> Path:

@@ -32,6 +32,7 @@ import math
 import os
 import platform
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,7 @@ from manip_system.learning.checkpoint import Checkpoint, load_checkpoint, save_c
 from manip_system.learning.dataset import STAGES, Demo, dataset_fingerprint
 from manip_system.learning.encoder import SceneGraph
 from manip_system.learning.pointcloud import PointCloud
+from manip_system.learning.refine import DemoPatches, PatchConfig, build_patches
 from manip_system.learning.schedules import TrainTimeConfig, sample_train_times
 from manip_system.learning.score_model import ScoreModel, ScoreModelConfig
 from manip_system.learning.templates import build_templates
@@ -409,6 +411,12 @@ def train(
     bar.close()
     write(cfg.steps)
     num_templates = attach_templates(out_path, demos)
+    num_patches = 0
+    if stage in PATCH_STAGES:
+        try:
+            num_patches = attach_patches(out_path, demos)
+        except ValueError as e:  # demonstrations too sparse around their poses: propose unrefined
+            warnings.warn(f"{out_path}: no scene patches stored ({e})", stacklevel=2)
     wall = time.perf_counter() - t0
     done = cfg.steps - start
     return {
@@ -425,6 +433,7 @@ def train(
         "num_demos": n,
         "checkpoint": str(out_path),
         "templates": num_templates,
+        "patches": num_patches,
         "config": to_dict(cfg),
         "machine": {
             "platform": platform.platform(),
@@ -475,3 +484,52 @@ def attach_templates(path: str | Path, demos: Sequence[Demo]) -> int:
     ckpt.templates = templates.state()
     save_checkpoint(path, ckpt)
     return len(templates)
+
+
+#: Stages whose proposals are refined on the demonstrations' scene patches (:mod:`.refine`). A
+#: release is not: its pose follows from where the object is held, which the patch around G does
+#: not show (on the mug's place, refining raised the held-out top-1 only from 0.10 to 0.15).
+PATCH_STAGES = ("pick",)
+
+
+def attach_patches(path: str | Path, demos: Sequence[Demo], *, other_demos: bool = False,
+                   config: PatchConfig | None = None) -> int:
+    """Cut the demonstrations' local scene patches (:mod:`~manip_system.learning.refine`) and store
+    them, with the demonstrations' fingerprint, in the pick checkpoint ``path``.
+
+    :func:`train` ends with this for a pick model. The patches are the demonstrations' own geometry,
+    not learned, so with ``other_demos`` they may come from other demonstrations of the task than
+    the ones trained on (a recollection with the same command, say); their fingerprint is recorded.
+    Returns the number of patches.
+
+    Raises:
+        ValueError: a place checkpoint, demonstrations of another task, or (without ``other_demos``)
+            not the ones the model was trained on.
+    """
+    ckpt = load_checkpoint(path)
+    if ckpt.stage not in PATCH_STAGES:
+        raise ValueError(f"{path}: a {ckpt.stage} model; only {' and '.join(PATCH_STAGES)} models are refined on patches")
+    demos = list(demos)
+    tasks = sorted({d.task for d in demos})
+    if tasks != [ckpt.task]:
+        raise ValueError(f"{path}: a {ckpt.task} model; these demonstrations are of {', '.join(tasks) or 'nothing'}")
+    fp = dataset_fingerprint(demos)
+    if fp != ckpt.fingerprint and not other_demos:
+        raise ValueError(
+            f"{path}: these demonstrations (fingerprint {fp[:12]}) are not the ones the model was "
+            f"trained on ({ckpt.fingerprint[:12]}); other_demos=True (CLI: --other-demos) allows them"
+        )
+    patches = build_patches(demos, ckpt.stage, config)
+    ckpt.patches, ckpt.patches_fingerprint = patches.state(), fp
+    save_checkpoint(path, ckpt)
+    return len(patches)
+
+
+def load_patches(ckpt: Checkpoint, path: str | Path) -> DemoPatches | None:
+    """The patches stored in ``ckpt`` (read from ``path``), or None; a ValueError names the file."""
+    if ckpt.patches is None:
+        return None
+    try:
+        return DemoPatches.from_state(ckpt.patches)
+    except ValueError as e:
+        raise ValueError(f"{path}: patches do not load: {e}") from e

@@ -1,0 +1,266 @@
+"""Refining grasp candidates on the demonstrations' local geometry (trimmed point-to-point ICP).
+
+The sampler usually puts a grasp candidate in the right mode but a few millimetres and degrees off
+(the shipped mug grasp on 20 held-out default scenes: top-1 within 0.1-1.6 cm and 1-14 degrees of a
+valid grasp, within 1 cm and 5 degrees in 6). What lies between and around the fingers at a
+demonstrated grasp pins the pose down, whatever the instance: each demonstration's scene points
+within ``radius`` of its G origin, expressed in G, form a *patch*. A candidate X_WG is refined by
+aligning the scene points around it to every patch in turn, and the best-fitting alignment is kept:
+
+    X_WG ← X_WG · Δ⁻¹,   Δ = argmin Σ_i |Δ·q_i − t_{nn(i)}|²   over the pairs closer than ``trim``,
+
+with q_i the scene points within ``radius`` of G (in G) and t the patch, iterated to convergence
+(Kabsch each step). The fit's residual (mean squared distance, capped at ``trim``) then ranks the
+candidates: a candidate whose surroundings look like a demonstration's comes first. A correction
+larger than ``max_shift`` / ``max_turn`` is not trusted (the alignment slid onto other geometry):
+that candidate keeps its pose and counts as fitting worst.
+
+Numpy and scipy only; the patches travel in the checkpoint (:meth:`DemoPatches.state`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+_KEYS = ("points", "offsets", "config")
+
+
+@dataclass(frozen=True)
+class PatchConfig:
+    """Settings of the patches and of the alignment.
+
+    Attributes:
+        radius: scene points within this distance of G's origin form a patch, and are aligned [m].
+        trim: point pairs farther apart than this are left out of an alignment step [m]; the
+            residual caps each point's distance here.
+        iterations: most alignment steps per patch (it stops earlier once a step moves < 1e-5).
+        min_points: fewest scene points near a candidate (and pairs) an alignment needs.
+        max_shift, max_turn: largest trusted correction of a candidate [m], [rad].
+        voxel: patches are thinned to one point per voxel of this size [m] (0: not thinned).
+    """
+
+    radius: float = 0.03
+    trim: float = 0.01
+    iterations: int = 25
+    min_points: int = 20
+    max_shift: float = 0.03
+    max_turn: float = 0.35
+    voxel: float = 0.002
+
+    def __post_init__(self) -> None:
+        for name in ("radius", "trim", "max_shift", "max_turn"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"PatchConfig.{name} must be > 0, got {v!r}")
+        if not (np.isfinite(self.voxel) and self.voxel >= 0):
+            raise ValueError(f"PatchConfig.voxel must be >= 0, got {self.voxel!r}")
+        for name in ("iterations", "min_points"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"PatchConfig.{name} must be an integer >= 1, got {v!r}")
+
+
+@dataclass(frozen=True)
+class DemoPatches:
+    """The patches of D demonstrations of one stage.
+
+    Attributes:
+        points: ``[P, 3]`` float64 patch points in G [m], the demonstrations' one after the other.
+        offsets: ``[D + 1]`` int64: demonstration d's points are ``points[offsets[d]:offsets[d + 1]]``.
+        config: how they were cut and how candidates are aligned to them.
+    """
+
+    points: np.ndarray
+    offsets: np.ndarray
+    config: PatchConfig = PatchConfig()
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.points, dtype=np.float64)
+        o = np.asarray(self.offsets, dtype=np.int64)
+        if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+            raise ValueError(f"DemoPatches.points must be finite [P, 3], got shape {p.shape}")
+        if o.ndim != 1 or len(o) < 2 or o[0] != 0 or o[-1] != len(p) or np.any(np.diff(o) < 0):
+            raise ValueError(f"DemoPatches.offsets must run from 0 to {len(p)} without decreasing, got {o.tolist()}")
+        object.__setattr__(self, "points", p)
+        object.__setattr__(self, "offsets", o)
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def patch(self, d: int) -> np.ndarray:
+        """``[M_d, 3]`` points of demonstration ``d``."""
+        return self.points[self.offsets[d]:self.offsets[d + 1]]
+
+    def state(self) -> dict[str, torch.Tensor]:
+        """Plain tensors for a checkpoint (see :meth:`from_state`)."""
+        cfg = asdict(self.config)
+        return {
+            "points": torch.as_tensor(self.points, dtype=torch.float32),
+            "offsets": torch.as_tensor(self.offsets, dtype=torch.int64),
+            "config": torch.tensor([float(cfg[k]) for k in _CONFIG_ORDER], dtype=torch.float64),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict) -> DemoPatches:
+        """Rebuild from :meth:`state`; a ValueError names what is missing or malformed."""
+        if not isinstance(state, dict) or any(k not in state for k in _KEYS):
+            have = sorted(state) if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"patches need the keys {list(_KEYS)}, got {have}")
+        values = [float(v) for v in torch.as_tensor(state["config"]).reshape(-1).tolist()]
+        if len(values) != len(_CONFIG_ORDER):
+            raise ValueError(f"patches config needs {len(_CONFIG_ORDER)} values, got {len(values)}")
+        kw = {k: (int(v) if k in ("iterations", "min_points") else v) for k, v in zip(_CONFIG_ORDER, values)}
+        return cls(
+            points=torch.as_tensor(state["points"]).double().numpy(),
+            offsets=torch.as_tensor(state["offsets"]).numpy(),
+            config=PatchConfig(**kw),
+        )
+
+
+#: Alignment steps against every patch before the ``_KEEP`` best-fitting ones are aligned to the end.
+_SCREEN_STEPS, _KEEP = 3, 3
+
+_CONFIG_ORDER = ("radius", "trim", "iterations", "min_points", "max_shift", "max_turn", "voxel")
+
+
+@dataclass(frozen=True)
+class Refined:
+    """Result of :func:`refine_poses` for K candidates.
+
+    Attributes:
+        X_WG: ``[K, 4, 4]`` refined poses (a candidate not refined keeps its pose).
+        residual: ``[K]`` mean squared distance [m²] of the scene points near each refined pose to
+            the patch it fits best, each capped at ``trim``; ``trim²`` where nothing was fitted.
+        patch: ``[K]`` index of that demonstration, -1 where nothing was fitted.
+        shift, turn: ``[K]`` size of each correction [m], [rad] (0 where nothing was fitted).
+    """
+
+    X_WG: np.ndarray
+    residual: np.ndarray
+    patch: np.ndarray
+    shift: np.ndarray
+    turn: np.ndarray
+
+
+def _to_G(X_WG: np.ndarray, xyz_W: np.ndarray) -> np.ndarray:
+    R, p = X_WG[:3, :3], X_WG[:3, 3]
+    return (xyz_W - p) @ R
+
+
+def _voxel_thin(xyz: np.ndarray, size: float) -> np.ndarray:
+    """The first point of ``xyz`` in every voxel of ``size`` (order kept)."""
+    if size <= 0 or len(xyz) == 0:
+        return xyz
+    keys = np.floor(xyz / size).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return xyz[np.sort(first)]
+
+
+def build_patches(demos, stage: str, config: PatchConfig | None = None) -> DemoPatches:
+    """Cut the patch of every demonstration of ``stage`` (``demo.stage(stage)``: its scene cloud in
+    W and its demonstrated X_WG); a demonstration with fewer than ``min_points`` scene points near
+    its pose gives none.
+
+    Raises:
+        ValueError: no demonstration gives a patch.
+    """
+    config = config or PatchConfig()
+    demos = list(demos)
+    parts = []
+    for demo in demos:
+        s = demo.stage(stage)
+        p = _to_G(np.asarray(s.X_WG, dtype=np.float64), np.asarray(s.scene.xyz, dtype=np.float64))
+        p = _voxel_thin(p[np.linalg.norm(p, axis=1) < config.radius + config.trim], config.voxel)
+        if len(p) >= config.min_points:
+            parts.append(p)
+    if not parts:
+        raise ValueError(f"none of {len(demos)} demonstrations has {config.min_points} scene points within "
+                         f"{config.radius + config.trim:g} m of its {stage} pose")
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
+    return DemoPatches(np.concatenate(parts), offsets, config)
+
+
+def _kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """The rigid ``[4, 4]`` Δ minimising ``Σ |Δ·a_i − b_i|²``."""
+    ca, cb = A.mean(axis=0), B.mean(axis=0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, cb - R @ ca
+    return T
+
+
+def _fit(q0: np.ndarray, tree: cKDTree, target: np.ndarray, cfg: PatchConfig, T: np.ndarray,
+         iterations: int) -> tuple[np.ndarray, float]:
+    """Align the points ``q0`` (in the candidate's G) to one patch, starting from Δ = ``T``, for
+    at most ``iterations`` steps: (Δ, residual)."""
+    for _ in range(iterations):
+        q = q0 @ T[:3, :3].T + T[:3, 3]
+        near = np.linalg.norm(q, axis=1) < cfg.radius
+        if near.sum() < cfg.min_points:
+            return T, np.inf
+        dist, idx = tree.query(q[near], distance_upper_bound=cfg.trim)
+        pair = np.isfinite(dist)
+        if pair.sum() < cfg.min_points:
+            return T, np.inf
+        step = _kabsch(q[near][pair], target[idx[pair]])
+        T = step @ T
+        if np.linalg.norm(step[:3, 3]) < 1e-5 and np.trace(step[:3, :3]) > 3.0 - 1e-7:
+            break
+    q = q0 @ T[:3, :3].T + T[:3, 3]
+    q = q[np.linalg.norm(q, axis=1) < cfg.radius]
+    if len(q) < cfg.min_points:
+        return T, np.inf
+    dist, _ = tree.query(q, distance_upper_bound=cfg.trim)
+    return T, float(np.mean(np.minimum(dist, cfg.trim) ** 2))
+
+
+def refine_poses(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches) -> Refined:
+    """Align each candidate ``X_WG [K, 4, 4]`` to the patch it fits best (see the module docstring).
+
+    Args:
+        X_WG: candidate poses of G in W.
+        scene_xyz_W: ``[N, 3]`` scene cloud in W [m].
+        patches: the demonstrations' patches.
+    """
+    cfg = patches.config
+    X = np.array(X_WG, dtype=np.float64).reshape(-1, 4, 4)
+    K = len(X)
+    scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
+    residual = np.full(K, cfg.trim ** 2)
+    best_patch = np.full(K, -1, dtype=np.int64)
+    shift, turn = np.zeros(K), np.zeros(K)
+    if K == 0 or len(scene) == 0:
+        return Refined(X, residual, best_patch, shift, turn)
+    scene_tree = cKDTree(scene)
+    targets = [patches.patch(d) for d in range(len(patches))]
+    trees = [cKDTree(t) for t in targets]
+    reach = cfg.radius + cfg.max_shift + cfg.radius * cfg.max_turn
+    for k in range(K):
+        local = scene[scene_tree.query_ball_point(X[k, :3, 3], reach)]
+        if len(local) < cfg.min_points:
+            continue
+        q0 = _to_G(X[k], local)
+        # A few steps against every patch, then the best few to convergence.
+        fits = [_fit(q0, tree, target, cfg, np.eye(4), _SCREEN_STEPS) for tree, target in zip(trees, targets)]
+        order = np.argsort([r for _, r in fits], kind="stable")[:_KEEP]
+        fits = {int(d): _fit(q0, trees[d], targets[d], cfg, fits[d][0], cfg.iterations) for d in order
+                if np.isfinite(fits[d][1])}
+        if not fits:
+            continue
+        d = min(fits, key=lambda j: fits[j][1])
+        T, r = fits[d]
+        if not np.isfinite(r):
+            continue
+        dp = float(np.linalg.norm(T[:3, 3]))
+        da = float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        if dp > cfg.max_shift or da > cfg.max_turn:
+            continue
+        X[k] = X[k] @ np.linalg.inv(T)
+        residual[k], best_patch[k], shift[k], turn[k] = r, d, dp, da
+    return Refined(X, residual, best_patch, shift, turn)
