@@ -29,7 +29,7 @@ import torch
 from manip_system.core import types as core_types
 from manip_system.learning import se3
 from manip_system.learning.pointcloud import PointCloud
-from manip_system.learning.pose_model import PoseModel, _check_cloud
+from manip_system.learning.pose_model import PoseModel, _check_cloud, refined_proposals
 from manip_system.learning.sampler import initial_poses, langevin, rank_samples, sample_poses
 from manip_system.learning.score_model import ScoreModel
 
@@ -188,7 +188,8 @@ class Denoising:
         proposals: what :meth:`PoseModel.propose` returns for the same inputs and seed.
         path: ``[S, P, 4, 4]`` every particle's pose before the first and after every step.
         index: ``[K]`` particles returned, best first (``path[-1, index]`` is ``proposals.X_WG`` before
-            the final re-orthonormalisation of the rotations, within 1e-12).
+            the final re-orthonormalisation of the rotations, within 1e-12; a refining model's
+            proposals are those poses refined, :mod:`~manip_system.learning.refine`).
     """
 
     proposals: core_types.PoseProposals
@@ -206,8 +207,8 @@ def denoising_paths(
     X, scores, info = sample_poses(
         m, _torch_cloud(scene, m, "scene", "W"), _torch_cloud(grasp, m, "grasp", "G"), int(num_samples),
         model.sampler, model.kernel, int(seed), trajectory=path, templates=model.templates)
-    props = core_types.PoseProposals(X_WG=X, scores=scores, stage=model.stage, info=info)
-    return Denoising(props, torch.stack(path).numpy(), np.asarray(info["index"]))
+    props = _refined(model, core_types.PoseProposals(X_WG=X, scores=scores, stage=model.stage, info=info), scene.xyz)
+    return Denoising(props, torch.stack(path).numpy(), np.asarray(props.info["index"]))
 
 
 def propose_moved(
@@ -239,7 +240,15 @@ def propose_moved(
         m, enc, X, s_w, s_v, moved.xyz, g.xyz, int(num_samples), cfg, model.kernel, model.templates
     )
     info.update(index=idx.tolist())
-    return core_types.PoseProposals(X_WG=X[idx].numpy(), scores=scores.numpy(), stage=model.stage, info=info)
+    props = core_types.PoseProposals(X_WG=X[idx].numpy(), scores=scores.numpy(), stage=model.stage, info=info)
+    return _refined(model, props, moved.xyz.double().numpy())
+
+
+def _refined(model: PoseModel, proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray) -> core_types.PoseProposals:
+    """``proposals`` refined as ``model.propose`` refines them (a model with patches, refining)."""
+    if model.patches is None or not model.refine:
+        return proposals
+    return refined_proposals(proposals, np.asarray(scene_xyz_W, dtype=np.float64), model.patches)
 
 
 def rigid_motion(angle_deg: float, axis: tuple[float, float, float], translation: tuple[float, float, float]) -> np.ndarray:

@@ -284,7 +284,7 @@ def test_after_the_peg_direction_every_usual_approach_is_still_tried(stack, monk
     proposals = PoseProposals(X0[None], np.array([1.0]), "place", {"approach_hint_W": np.array([[0.0, 1.0, 0.0]])})
     # the usual directions (the cone's best, the fixed set's best): two far from the peg, one along it
     usual = [np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0]), -PEG_DIR]
-    monkeypatch.setattr(stack.supervisor, "_approaches", lambda X, s, h: list(usual))
+    monkeypatch.setattr(stack.supervisor, "_approaches", lambda X, s, h, search: list(usual))
     plan, *_ = stack.supervisor._plan_place(_sup_context(stack), _state(X0), proposals)
     assert plan is None and abs(approaches[0] @ PEG_DIR) > 0.98 and approaches[0][2] < 0
     # then every usual one but that within 10 degrees of the peg's, in order
@@ -358,7 +358,7 @@ def test_approaches_off_the_peg_wait_until_no_candidate_has_one_along_it(stack, 
 
     monkeypatch.setattr(stack.planner, "plan_place", plan_place)
     usual = [np.array([0.0, 1.0, 0.0]), -PEG_DIR]
-    monkeypatch.setattr(stack.supervisor, "_approaches", lambda X, s, h: list(usual))
+    monkeypatch.setattr(stack.supervisor, "_approaches", lambda X, s, h, search: list(usual))
     config = stack.supervisor.config
     assert config.place_peg_cone_deg == 45.0  # the mug's default
     both = PoseProposals(np.stack([X0, X1]), np.array([1.0, 0.5]), "place", {})
