@@ -130,7 +130,7 @@ def evaluate(
     scripted: bool = False,
     checkpoints: str | None = None,
     object_file: str | Path | None = None,
-    refine_picks: bool = False,
+    refine_picks: bool | str = False,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``task`` on ``split`` (scene seeds ``seed .. seed+episodes-1``).

@@ -246,9 +246,10 @@ def propose_moved(
 
 def _refined(model: PoseModel, proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray) -> core_types.PoseProposals:
     """``proposals`` refined as ``model.propose`` refines them (a model with patches, refining)."""
-    if model.patches is None or not model.refine:
+    if model.patches is None or model.refine == "off":
         return proposals
-    return refined_proposals(proposals, np.asarray(scene_xyz_W, dtype=np.float64), model.patches)
+    return refined_proposals(proposals, np.asarray(scene_xyz_W, dtype=np.float64), model.patches,
+                             alternate=model.refine == "alternate")
 
 
 def rigid_motion(angle_deg: float, axis: tuple[float, float, float], translation: tuple[float, float, float]) -> np.ndarray:

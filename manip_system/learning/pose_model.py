@@ -34,6 +34,9 @@ from manip_system.learning.sampler import FAST, SamplerConfig, ScoreFunction, sa
 from manip_system.learning.templates import DemoTemplates
 from manip_system.learning.train import config_from_dict, load_patches, score_model_from_checkpoint
 
+#: How a model with patches uses them (see :class:`PoseModel`).
+REFINE_MODES = ("ranked", "alternate", "off")
+
 
 def _check_cloud(cloud: object, name: str, frame: str) -> core_types.PointCloud:
     if not isinstance(cloud, core_types.PointCloud):
@@ -73,7 +76,10 @@ class PoseModel:
         patches: the demonstrations' local scene patches (:mod:`~manip_system.learning.refine`):
             the sampled candidates are then refined on them and ranked by how well they fit; None
             (the default), or ``refine=False``: the sampler's candidates and ranking as they are.
-        refine: use ``patches`` when there are any.
+        refine: how ``patches`` are used when there are any: ``"ranked"`` (or True, the default)
+            the refined candidates ranked by fit; ``"alternate"`` refined ones (by fit) and the
+            sampler's own (in its order) alternately, for a planner that needs their spread;
+            ``"off"`` (or False) not at all.
     """
 
     def __init__(
@@ -87,7 +93,7 @@ class PoseModel:
         info: dict | None = None,
         templates: DemoTemplates | None = None,
         patches: DemoPatches | None = None,
-        refine: bool = True,
+        refine: bool | str = True,
     ) -> None:
         if stage not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
@@ -104,7 +110,10 @@ class PoseModel:
         if patches is not None and not isinstance(patches, DemoPatches):
             raise ValueError(f"patches must be DemoPatches or None, got {type(patches).__name__}")
         self.patches = patches
-        self.refine = bool(refine)
+        mode = {True: "ranked", False: "off"}.get(refine, refine) if isinstance(refine, bool) else refine
+        if mode not in REFINE_MODES:
+            raise ValueError(f"refine must be True, False or one of {REFINE_MODES}, got {refine!r}")
+        self.refine = mode
         self.info = dict(info or {})
 
     @classmethod
@@ -162,8 +171,9 @@ class PoseModel:
         """The same model with other sampler settings (e.g. :data:`~manip_system.learning.sampler.FULL`)."""
         return self._replace(sampler=sampler)
 
-    def with_refinement(self, refine: bool) -> PoseModel:
-        """The same model refining on its patches (True) or proposing as sampled (False)."""
+    def with_refinement(self, refine: bool | str) -> PoseModel:
+        """The same model refining on its patches (True, ``"ranked"`` or ``"alternate"``, see the
+        class) or proposing as sampled (False, ``"off"``)."""
         return self._replace(refine=refine)
 
     def _replace(self, **kw) -> PoseModel:
@@ -220,13 +230,13 @@ class PoseModel:
         )
         info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
         out = core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
-        if self.patches is None or not self.refine:
+        if self.patches is None or self.refine == "off":
             return out
-        return refined_proposals(out, scene.xyz, self.patches)
+        return refined_proposals(out, scene.xyz, self.patches, alternate=self.refine == "alternate")
 
 
 def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
-                      patches: DemoPatches) -> core_types.PoseProposals:
+                      patches: DemoPatches, *, alternate: bool = False) -> core_types.PoseProposals:
     """``proposals`` refined on ``patches`` (:func:`~manip_system.learning.refine.refine_poses`) and
     ranked by the fit, best first; ``scores`` become ``-residual`` [m²], the sampler's scores move to
     ``info["sampler_scores"]`` and the corrections to ``info["refine_shift_m"]`` / ``["refine_turn_rad"]``."""
@@ -235,9 +245,20 @@ def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarr
     info = dict(proposals.info, sampler_scores=proposals.scores.tolist(), refine_shift_m=r.shift.tolist(),
                 refine_turn_rad=r.turn.tolist(), refine_patch=r.patch.tolist())
     info["refine_seconds"] = time.perf_counter() - t0
-    refined = core_types.PoseProposals(X_WG=r.X_WG, scores=proposals.scores, stage=proposals.stage, info=info)
     order = np.argsort(r.residual, kind="stable")
-    return refined.take(order, scores=-r.residual[order])
+    if not alternate:
+        refined = core_types.PoseProposals(X_WG=r.X_WG, scores=proposals.scores, stage=proposals.stage, info=info)
+        return refined.take(order, scores=-r.residual[order])
+    # the k-th best fit, then the sampler's k-th, ...: K of them, scores by rank
+    K = len(proposals)
+    rows = [(True, int(j)) for j in order]
+    rows = [row for pair in zip(rows, [(False, i) for i in range(K)]) for row in pair][:K]
+    both = core_types.PoseProposals(X_WG=np.concatenate([r.X_WG, proposals.X_WG]),
+                                    scores=np.zeros(2 * K), stage=proposals.stage,
+                                    info={k: (list(v) + list(v) if isinstance(v, (list, tuple, np.ndarray)) and len(v) == K
+                                              else v) for k, v in info.items()})
+    both.info["refined"] = [True] * K + [False] * K
+    return both.take([j if refined else K + j for refined, j in rows], scores=-np.arange(K, dtype=np.float64))
 
 
 def checkpoint_path(task: str, stage: str, checkpoints: str | Path | None = None) -> Path:

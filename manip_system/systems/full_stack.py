@@ -506,7 +506,7 @@ def run_learned_episode(
     num_candidates: int = 10,
     threads: int = 1,
     object_file: str | Path | None = None,
-    refine_picks: bool = False,
+    refine_picks: bool | str = False,
 ) -> dict[str, Any]:
     """One complete episode with the shipped (or given) pick and place checkpoints.
 
@@ -520,9 +520,11 @@ def run_learned_episode(
         threads: torch CPU threads for the proposer (one is fastest on a busy 2-core machine).
         object_file: a model file (SDF/URDF/OBJ/...) that replaces the task's object
             (``sample_task_scenario``); the result's ``object_file`` names it (None: the task's own).
-        refine_picks: refine and rank the pick proposals on the demonstrations' scene patches
-            (:mod:`manip_system.learning.refine`) when the pick checkpoint holds them. Off by
-            default here: the planner centres grasps on the pads itself, and the evaluation's
+        refine_picks: refine the pick proposals on the demonstrations' scene patches
+            (:mod:`manip_system.learning.refine`) when the pick checkpoint holds them: True or
+            ``"ranked"``, or ``"alternate"`` (refined and sampled candidates alternately; see
+            :class:`~manip_system.learning.pose_model.PoseModel`). Off by default here: refined
+            candidates alone placed fewer mugs (the README's "Measured"), and the evaluation's
             figures were measured without it (the result's ``refine_picks`` says which).
 
     Raises:
@@ -539,7 +541,7 @@ def run_learned_episode(
 
     torch.set_num_threads(threads)
     models = load_task_models(task, checkpoints)
-    models["pick"] = models["pick"].with_refinement(refine_picks)
+    models["pick"] = models["pick"].with_refinement(refine_picks if refine_picks else False)
     t0 = time.perf_counter()
     stack = build_full_stack(
         sample_task_scenario(task, seed, split, object_file=object_file),
@@ -560,6 +562,6 @@ def run_learned_episode(
             save_recording(meshcat, record)
     out["timings"]["build"] = build_s
     out.update(seed=seed, split=split, checkpoints={k: m.info for k, m in models.items()},
-               refine_picks=bool(refine_picks and models["pick"].patches is not None),
+               refine_picks=models["pick"].refine if models["pick"].patches is not None else "off",
                object_file=None if object_file is None else str(object_file))
     return out

@@ -161,6 +161,15 @@ def test_training_stores_patches_and_propose_refines(tmp_path: Path, demos) -> N
         j = plain.info["index"].index(i)
         shift = np.linalg.norm(refined.X_WG[k, :3, 3] - plain.X_WG[j, :3, 3])
         assert shift == pytest.approx(moved[k], abs=0.03)  # G's origin moves by at most the shift + turn lever
+    # alternately: the best fit, the sampler's best, the second-best fit, ...; scores by rank
+    alt = pm.with_refinement("alternate").propose(s.scene, s.grasp, num_samples=5, seed=0)
+    assert alt.info["refined"] == [True, False, True, False, True]
+    assert np.array_equal(alt.scores, -np.arange(5.0))
+    for k, (src, j) in enumerate([(refined, 0), (plain, 0), (refined, 1), (plain, 1), (refined, 2)]):
+        assert np.allclose(alt.X_WG[k], src.X_WG[j]) and alt.info["index"][k] == src.info["index"][j]
+    assert pm.with_refinement(True).refine == "ranked" and pm.with_refinement(False).refine == "off"
+    with pytest.raises(ValueError, match="refine must be"):
+        pm.with_refinement("sometimes")
 
 
 def test_attach_patches_checks_the_demonstrations(tmp_path: Path, demos) -> None:
@@ -196,3 +205,11 @@ def test_patches_cli(tmp_path: Path, demos, capsys) -> None:
     assert main(["patches", "--checkpoint", str(tmp_path / "none.pt"), "--demos", str(folder)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is not a file" in err[0]
+
+
+def test_refine_picks_needs_the_learned_policy(capsys) -> None:
+    assert main(["run", "--task", "mug_on_hanger", "--scripted", "--refine-picks"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--refine-picks needs the learned policy" in err[0]
+    with pytest.raises(SystemExit):  # argparse: an unknown mode
+        main(["eval", "--task", "mug_on_hanger", "--out", "x", "--refine-picks", "sometimes"])
