@@ -58,9 +58,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
             if args.threads < 1:
                 raise CliError(f"--threads must be >= 1, got {args.threads}")
             kwargs["threads"] = args.threads
-    elif args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints or args.threads:
+        if args.as_stack:
+            kwargs["as_stack"] = True
+    elif (args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints or args.threads
+          or args.as_stack):
         raise CliError(
-            "--task, --split, --stage, --scenes, --checkpoints and --threads apply to `bench propose` only"
+            "--task, --split, --stage, --scenes, --checkpoints, --threads and --as-stack apply to "
+            "`bench propose` only"
         )
     result = _load(BENCHMARKS[args.name][0])(**kwargs)
     _print_result(result, args.json)
@@ -287,6 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="propose: folder of {task}_{pick,place}.pt (default: the shipped ones)")
     bench.add_argument("--threads", type=int, metavar="N",
                        help="propose: torch threads (default: one per core; give 1 beside other jobs)")
+    bench.add_argument("--as-stack", action="store_true",
+                       help="propose: also score the candidate the full stack would try first (seated, above "
+                            "the table, from above first: stack_top1)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -7,10 +7,18 @@ is stored with them), every proposal is compared with the nearest valid target o
 (mug rim sectors, bottle cap yaw sectors, tray quadrants, the four ways a mug's handle threads
 on the peg) reached by a
 valid proposal among the top 10.
+
+With ``as_stack``, each stage is also scored as the full stack would use it
+(:mod:`manip_system.systems.release_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
+the stack asks for ``proposal_pool`` candidates, seats bottle releases on the support the clouds
+show, skips candidates whose grasp cloud reaches below the table and tries mug releases from above
+first; ``stack_top1`` scores the candidate it would try first. Pick centering and the planner's
+choices are not modelled (they need the robot).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import time
 from pathlib import Path
@@ -24,6 +32,7 @@ from manip_system.eval import targets
 from manip_system.learning.dataset import STAGES, Demo, load_demos
 from manip_system.learning.pose_model import load_task_models
 from manip_system.sim.objects import FAMILIES
+from manip_system.sim.scenario import TableSpec
 from manip_system.sim.tasks import SPLITS, TASK_OBJECTS
 
 #: Held-out scene seeds start here (training demonstrations use seeds from 0).
@@ -108,6 +117,7 @@ def run(
     num_candidates: int = 10,
     seed: int = 0,
     threads: int | None = None,
+    as_stack: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Evaluate the pick and place models of ``task`` on held-out scenes of each split.
@@ -125,6 +135,8 @@ def run(
         threads: torch threads for proposing (default: torch's own, one per core). Give 1 when
             several benchmarks or episodes share the cores: two processes of two threads each on
             two cores took a median 12.5 s a call against about 1.5 s.
+        as_stack: also score each stage's candidates as the full stack would plan them
+            (``stack_top1``, ``stack_top10_coverage``, ...; see the module's docstring).
         progress: show progress bars while scenes are collected.
 
     Returns:
@@ -139,7 +151,8 @@ def run(
     if threads is not None:
         torch.set_num_threads(threads)
     try:  # the thread count is process-wide: give the caller's back
-        return _evaluate(task, scenes, splits, stages, checkpoints, Path(cache), num_candidates, seed, progress)
+        return _evaluate(task, scenes, splits, stages, checkpoints, Path(cache), num_candidates, seed, as_stack,
+                         progress)
     finally:
         torch.set_num_threads(previous)
 
@@ -153,40 +166,94 @@ def _evaluate(
     cache: Path,
     num_candidates: int,
     seed: int,
+    as_stack: bool,
     progress: bool,
 ) -> dict[str, Any]:
     """The body of :func:`run`, its arguments checked."""
     models = load_task_models(task, checkpoints, stages=tuple(stages))
+    stack = _StackView(task, num_candidates) if as_stack else None
     report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
     times = []
     for split in splits:
         demos = heldout_scenes(task, split, scenes, cache, progress=progress)
         res = {}
         for stage, model in models.items():
-            top1, cover, pos, ang = [], [], [], []
+            raw, stacked = _Scores(), _Scores()
             for i, demo in enumerate(demos):
                 s = demo.stage(stage)
                 t0 = time.perf_counter()
                 props = model.propose(s.scene, s.grasp, num_candidates, seed + i)
                 times.append(time.perf_counter() - t0)
-                errs = stage_errors(task, stage, demo, props.X_WG)
-                top1.append(errs[0].ok)
-                pos.append(errs[0].position)
-                ang.append(np.degrees(errs[0].angle))
-                cover.append(len({e.mode for e in errs if e.ok}) / num_modes(task, stage))
-            res[stage] = {
-                "top1": float(np.mean(top1)),
-                "top10_coverage": float(np.mean(cover)),
-                "top1_position_error_median_m": float(np.median(pos)),
-                "top1_angle_error_median_deg": float(np.median(ang)),
-                "scenes": len(demos),
-                "top1_per_scene": [bool(b) for b in top1],
-            }
+                raw.add(task, stage, demo, props.X_WG)
+                if stack is not None:
+                    pool = model.propose(s.scene, s.grasp, stack.pool_size, seed + i)
+                    stacked.add(task, stage, demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
+            res[stage] = {**raw.summary(), "scenes": len(demos)}
+            if stack is not None:
+                res[stage].update({f"stack_{k}": v for k, v in stacked.summary().items()})
         report["splits"][split] = res
     report["propose_seconds"] = float(np.median(times)) if times else float("nan")
     report["num_candidates"] = num_candidates
+    if stack is not None:
+        report["stack"] = {"proposal_pool": stack.pool_size, "floor_z": stack.floor_z,
+                           "config": {k: v for k, v in dataclasses.asdict(stack.config).items()
+                                      if k in _STACK_FIELDS}}
     report["checkpoints"] = {s: m.info for s, m in models.items()}
     report["sampler"] = str(next(iter(models.values())).sampler)
     report["machine"] = {"python": platform.python_version(), "cpu": platform.machine(),
                          "torch_threads": torch.get_num_threads()}
     return report
+
+
+class _Scores:
+    """Per-scene errors of one stage's ranked candidates, summed up as the report's entries."""
+
+    def __init__(self) -> None:
+        self.top1, self.cover, self.pos, self.ang = [], [], [], []
+
+    def add(self, task: str, stage: str, demo: Demo, X_WG: np.ndarray) -> None:
+        errs = stage_errors(task, stage, demo, X_WG)
+        if not errs:  # nothing the stack would try: a miss, with no error to add to the medians
+            self.top1.append(False)
+            self.cover.append(0.0)
+            return
+        self.top1.append(errs[0].ok)
+        self.pos.append(errs[0].position)
+        self.ang.append(np.degrees(errs[0].angle))
+        self.cover.append(len({e.mode for e in errs if e.ok}) / num_modes(task, stage))
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "top1": float(np.mean(self.top1)),
+            "top10_coverage": float(np.mean(self.cover)),
+            "top1_position_error_median_m": float(np.median(self.pos)) if self.pos else None,
+            "top1_angle_error_median_deg": float(np.median(self.ang)) if self.ang else None,
+            "top1_per_scene": [bool(b) for b in self.top1],
+        }
+
+
+#: The supervisor settings :class:`_StackView` uses (recorded in the report).
+_STACK_FIELDS = ("num_candidates", "proposal_pool", "floor_margin", "place_seat", "place_seat_clearance",
+                 "place_down_cone_deg")
+
+
+class _StackView:
+    """The candidates the full stack of ``task`` would plan, in the order it tries them, from a
+    proposer's pool (:mod:`manip_system.systems.release_pool`; the table top is the floor)."""
+
+    def __init__(self, task: str, num_candidates: int) -> None:
+        from manip_system.systems.full_stack import default_supervisor_config
+
+        self.config = dataclasses.replace(default_supervisor_config(task), num_candidates=num_candidates)
+        self.pool_size = max(num_candidates, self.config.proposal_pool)
+        self.floor_z = TableSpec().top_z
+
+    def tried(self, stage: str, pool, scene_xyz_W: np.ndarray, grasp_xyz_G: np.ndarray) -> np.ndarray:
+        """``[<=K, 4, 4]`` the poses the stack would plan, first tried first."""
+        from manip_system.systems import release_pool
+
+        if stage == "place":
+            kept, _ = release_pool.place_candidates(pool, grasp_xyz_G, scene_xyz_W, self.config, self.floor_z)
+        else:
+            kept, _ = release_pool.above_floor(pool, grasp_xyz_G, self.config, self.floor_z)
+        return np.asarray(kept.X_WG)[release_pool.search_order(kept)]

@@ -47,6 +47,7 @@ from manip_system.planning.plans import GripperAction, KeyPose, Plan, PlanSegmen
 from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.tasks import inspection_pose
+from manip_system.systems import release_pool
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.held_body import (
     Body,
@@ -59,7 +60,7 @@ from manip_system.systems.held_body import (
 )
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
-from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
+from manip_system.systems.release_seat import beyond_fingers
 from manip_system.systems.release_turns import line_near, peg_axis, refine_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
@@ -354,15 +355,6 @@ _THREAD_MIN_COS = float(np.cos(np.radians(45.0)))
 #: The held mug's body is fitted to the inspected grasp cloud this far beyond the finger pads along
 #: +z_G [m] (nearer, the fingers' own points).
 _BODY_MARGIN = 0.02
-
-
-def _floor_clear(X_WG: np.ndarray, grasp_xyz_G: np.ndarray, floor_z: float | None, margin: float) -> np.ndarray:
-    """``[K]`` bool: whether the grasp cloud at each pose ``X_WG [K, 4, 4]`` stays above the floor
-    (no point lower than ``margin`` under ``floor_z``; all True without a floor or a cloud)."""
-    if floor_z is None or len(grasp_xyz_G) == 0:
-        return np.ones(len(X_WG), dtype=bool)
-    low = np.min(np.einsum("kj,mj->km", X_WG[:, 2, :3], grasp_xyz_G), axis=1) + X_WG[:, 2, 3]
-    return low >= floor_z - margin
 
 
 class _PlaceSearch:
@@ -669,10 +661,8 @@ class Supervisor(LeafSystem):
             if res.proposals is None or len(res.proposals) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
                                     f"the place proposer returned no candidates{': ' + res.error if res.error else ''}")
-            pool = res.proposals
-            if cfg.place_seat:
-                pool = self._seated(pool, s.grasp.xyz, s.scene.xyz)
-            proposals, below = self._above_floor(pool, s.grasp.xyz, prefer=self._from_above(pool))
+            proposals, below = release_pool.place_candidates(res.proposals, s.grasp.xyz, s.scene.xyz, cfg,
+                                                             self.floor_z)
             s = self._info(s, place_below_floor=s.info.get("place_below_floor", []) + [below])
             if "from_above" in proposals.info:
                 s = self._info(s, place_from_above=s.info.get("place_from_above", []) + [
@@ -794,8 +784,7 @@ class Supervisor(LeafSystem):
         rejections, tried, set_aside = [], False, []
         no_peg = None  # with ``place_need_peg``: the first plan meeting no peg, returned when nothing else has one
         # releases from above first (``place_down_cone_deg``), each group in rank order
-        above = proposals.info.get("from_above")
-        order = list(range(len(proposals))) if above is None else sorted(range(len(proposals)), key=lambda j: not above[j])
+        order = release_pool.search_order(proposals)
         t0 = time.perf_counter()
         for k, i in enumerate(order):
             X = proposals.X_WG[i]
@@ -1000,67 +989,16 @@ class Supervisor(LeafSystem):
 
     def _above_floor(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray,
                      prefer: np.ndarray | None = None) -> tuple[PoseProposals, int]:
-        """The first ``num_candidates`` of ``proposals`` at which the grasp cloud stays above the
-        floor (no point lower than ``floor_margin`` under ``floor_z``), order kept, and the number of
-        candidates skipped before the last of them for going below it. With ``prefer`` (``[K]``
-        bool), the preferred ones are taken first and the rest fill up; ``info["from_above"]`` then
-        marks them (:meth:`_plan_place` searches them first)."""
-        K = self.config.num_candidates
-        n = len(proposals)
-        clear = _floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, self.floor_z, self.config.floor_margin)
-        if prefer is None:
-            kept = np.flatnonzero(clear)[:K]
-        else:
-            kept = np.sort(np.concatenate([np.flatnonzero(clear & prefer), np.flatnonzero(clear & ~prefer)])[:K])
-        below = int(np.count_nonzero(~clear[: kept[-1] + 1])) if len(kept) else n
-        out = proposals.take(kept)
-        if prefer is not None:
-            out = PoseProposals(out.X_WG, out.scores, out.stage, {**out.info, "from_above": prefer[kept].tolist()})
-        return out, below
+        """:func:`.release_pool.above_floor` with this supervisor's config and floor."""
+        return release_pool.above_floor(proposals, grasp_xyz_G, self.config, self.floor_z, prefer)
 
     def _from_above(self, proposals: PoseProposals) -> np.ndarray | None:
-        """``[K]`` bool: candidates whose z_G lies within ``place_down_cone_deg`` of straight down
-        (None when the cone is off)."""
-        cone = self.config.place_down_cone_deg
-        if cone is None:
-            return None
-        return -np.asarray(proposals.X_WG)[:, 2, 2] >= np.cos(np.radians(cone)) - 1e-12
+        """:func:`.release_pool.from_above` with ``place_down_cone_deg``."""
+        return release_pool.from_above(proposals, self.config.place_down_cone_deg)
 
     def _seated(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray) -> PoseProposals:
-        """``proposals`` with each candidate seated on the support under the held object
-        (:func:`.release_seat.seat`; the held object is the grasp cloud beyond the finger pads) and
-        its approach hint turned with it. A candidate whose grasp cloud reaches below the floor is
-        first turned over about the held object's base (:func:`.release_seat.turned_over`: the
-        mirror image of a release under a thin tray) and kept so only if it then seats.
-        ``info["seat"]`` gets, per candidate, ``[lift mm, tilt deg, turned over]`` or None where it
-        is kept as proposed. Exact approaches (a scripted proposer's) are left alone."""
-        if "approach_W" in proposals.info:
-            return proposals
-        points = beyond_fingers(grasp_xyz_G)
-        if len(points) < 10:  # too little of the held object to find its axis: all as proposed
-            return PoseProposals(proposals.X_WG, proposals.scores, proposals.stage,
-                                 {**proposals.info, "seat": [None] * len(proposals)})
-        held = held_axis(points)  # one held object for every candidate
-        X = np.array(proposals.X_WG, dtype=float)
-        hint = proposals.info.get("approach_hint_W")
-        hint = None if hint is None else np.array(np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3),
-                                                                  (len(X), 3)))
-        below = ~_floor_clear(X, grasp_xyz_G, self.floor_z, self.config.floor_margin)
-        seats = []
-        for k in range(len(X)):
-            start = turned_over(X[k], held) if below[k] else X[k]
-            st = seat(start, held, scene_xyz_W, clearance=self.config.place_seat_clearance)
-            if st is None:
-                seats.append(None)
-                continue
-            if hint is not None:
-                hint[k] = st.X_WG[:3, :3] @ X[k, :3, :3].T @ hint[k]
-            X[k] = st.X_WG
-            seats.append([round(1e3 * st.lift, 1), round(float(np.degrees(st.tilt)), 1), bool(below[k])])
-        info = {**proposals.info, "seat": seats}
-        if hint is not None:
-            info["approach_hint_W"] = hint
-        return PoseProposals(X, proposals.scores, proposals.stage, info)
+        """:func:`.release_pool.seated` with this supervisor's config and floor."""
+        return release_pool.seated(proposals, grasp_xyz_G, scene_xyz_W, self.config, self.floor_z)
 
     def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None,
                     search: _PlaceSearch) -> list[np.ndarray]:

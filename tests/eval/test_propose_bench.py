@@ -44,6 +44,21 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
     assert report["machine"]["torch_threads"] == 1
 
 
+def test_as_stack_scores_the_seated_release_the_stack_would_try_first(tmp_path: Path) -> None:
+    """On the stored bottle scene the model's best release is within tolerance but 3.9 degrees off;
+    seated on the tray's floor as the stack does, the first release tried is within 1 degree."""
+    report = propose_bench.run("bottle_on_tray", scenes=1, splits=("default",), stages=("place",),
+                               cache=_cache_of_the_stored_scene(tmp_path), seed=0, threads=1, as_stack=True,
+                               progress=False)
+    place = report["splits"]["default"]["place"]
+    assert place["top1"] == 1.0 and place["stack_top1"] == 1.0
+    assert place["top1_angle_error_median_deg"] == pytest.approx(3.85, abs=0.5)
+    assert place["stack_top1_angle_error_median_deg"] < 1.5
+    assert place["stack_top1_position_error_median_m"] < 0.005
+    assert report["stack"]["proposal_pool"] == 30 and report["stack"]["config"]["place_seat"] is True
+    assert report["stack"]["floor_z"] == 0.0
+
+
 def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys) -> None:
     with pytest.raises(ValueError, match="stages must be a non-empty subset"):
         propose_bench.run("bottle_on_tray", stages=("grasp",), cache=tmp_path, progress=False)
@@ -60,7 +75,7 @@ def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys
         assert main(["bench", "propose", "--task", "bottle_on_tray", *argv, "--json"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
-    for other in (["--checkpoints", str(only_pick)], ["--stage", "pick"], ["--threads", "1"]):
+    for other in (["--checkpoints", str(only_pick)], ["--stage", "pick"], ["--threads", "1"], ["--as-stack"]):
         assert main(["bench", "sim", *other]) == 2
         assert "apply to `bench propose` only" in capsys.readouterr().err
 
@@ -74,8 +89,8 @@ def test_bench_cli_stage_and_checkpoints_reach_the_report(tmp_path: Path, monkey
 
     monkeypatch.setattr(propose_bench, "run", fake_run)
     argv = ["bench", "propose", "--task", "bottle_on_tray", "--stage", "place", "--split", "default",
-            "--scenes", "3", "--checkpoints", str(tmp_path), "--threads", "1", "--json"]
+            "--scenes", "3", "--checkpoints", str(tmp_path), "--threads", "1", "--as-stack", "--json"]
     assert main(argv) == 0
     assert json.loads(capsys.readouterr().out) == {"task": "bottle_on_tray"}
     assert seen == {"task": "bottle_on_tray", "scenes": 3, "progress": False, "splits": ("default",),
-                    "stages": ("place",), "checkpoints": str(tmp_path), "threads": 1}
+                    "stages": ("place",), "checkpoints": str(tmp_path), "threads": 1, "as_stack": True}

@@ -1,0 +1,116 @@
+"""The candidates a supervisor plans, from the pool a proposer returned (numpy only, no simulator).
+
+Before any planning, the :class:`~manip_system.systems.supervisor.Supervisor` turns the proposer's
+pool (``SupervisorConfig.proposal_pool`` candidates when it knows the floor) into the
+``num_candidates`` it plans: place candidates are seated on the support under the held object where
+``place_seat`` is set (:mod:`.release_seat`), candidates whose grasp cloud would reach below the
+floor are skipped, and with ``place_down_cone_deg`` the releases from above are taken first and
+searched first (:func:`search_order`). The same steps serve ``bench propose --as-stack``, which
+scores the candidate the stack would try first beside the model's own best.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from manip_system.core.types import PoseProposals
+from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
+
+if TYPE_CHECKING:  # the supervisor imports this module
+    from manip_system.systems.supervisor import SupervisorConfig
+
+
+def floor_clear(X_WG: np.ndarray, grasp_xyz_G: np.ndarray, floor_z: float | None, margin: float) -> np.ndarray:
+    """``[K]`` bool: whether the grasp cloud at each pose ``X_WG [K, 4, 4]`` stays above the floor
+    (no point lower than ``margin`` under ``floor_z``; all True without a floor or a cloud)."""
+    if floor_z is None or len(grasp_xyz_G) == 0:
+        return np.ones(len(X_WG), dtype=bool)
+    low = np.min(np.einsum("kj,mj->km", X_WG[:, 2, :3], grasp_xyz_G), axis=1) + X_WG[:, 2, 3]
+    return low >= floor_z - margin
+
+
+def above_floor(proposals: PoseProposals, grasp_xyz_G: np.ndarray, config: SupervisorConfig,
+                floor_z: float | None, prefer: np.ndarray | None = None) -> tuple[PoseProposals, int]:
+    """The first ``config.num_candidates`` of ``proposals`` at which the grasp cloud stays above the
+    floor (:func:`floor_clear` with ``config.floor_margin``), order kept, and the number of candidates
+    skipped before the last of them for going below it. With ``prefer`` (``[K]`` bool), the
+    preferred ones are taken first and the rest fill up; ``info["from_above"]`` then marks them."""
+    K = config.num_candidates
+    n = len(proposals)
+    clear = floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, floor_z, config.floor_margin)
+    if prefer is None:
+        kept = np.flatnonzero(clear)[:K]
+    else:
+        kept = np.sort(np.concatenate([np.flatnonzero(clear & prefer), np.flatnonzero(clear & ~prefer)])[:K])
+    below = int(np.count_nonzero(~clear[: kept[-1] + 1])) if len(kept) else n
+    out = proposals.take(kept)
+    if prefer is not None:
+        out = PoseProposals(out.X_WG, out.scores, out.stage, {**out.info, "from_above": prefer[kept].tolist()})
+    return out, below
+
+
+def from_above(proposals: PoseProposals, cone_deg: float | None) -> np.ndarray | None:
+    """``[K]`` bool: candidates whose z_G lies within ``cone_deg`` of straight down (None when the
+    cone is off)."""
+    if cone_deg is None:
+        return None
+    return -np.asarray(proposals.X_WG)[:, 2, 2] >= np.cos(np.radians(cone_deg)) - 1e-12
+
+
+def seated(proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray, config: SupervisorConfig,
+           floor_z: float | None) -> PoseProposals:
+    """``proposals`` with each candidate seated on the support under the held object
+    (:func:`.release_seat.seat`, ``config.place_seat_clearance`` above it; the held object is the
+    grasp cloud beyond the finger pads) and its approach hint turned with it. A candidate whose grasp
+    cloud reaches below the floor is first turned over about the held object's base
+    (:func:`.release_seat.turned_over`: the mirror image of a release under a thin tray) and kept so
+    only if it then seats. ``info["seat"]`` gets, per candidate, ``[lift mm, tilt deg, turned over]``
+    or None where it is kept as proposed. Exact approaches (a scripted proposer's) are left alone."""
+    if "approach_W" in proposals.info:
+        return proposals
+    points = beyond_fingers(grasp_xyz_G)
+    if len(points) < 10:  # too little of the held object to find its axis: all as proposed
+        return PoseProposals(proposals.X_WG, proposals.scores, proposals.stage,
+                             {**proposals.info, "seat": [None] * len(proposals)})
+    held = held_axis(points)  # one held object for every candidate
+    X = np.array(proposals.X_WG, dtype=float)
+    hint = proposals.info.get("approach_hint_W")
+    hint = None if hint is None else np.array(np.broadcast_to(np.asarray(hint, dtype=float).reshape(-1, 3),
+                                                              (len(X), 3)))
+    below = ~floor_clear(X, grasp_xyz_G, floor_z, config.floor_margin)
+    seats = []
+    for k in range(len(X)):
+        start = turned_over(X[k], held) if below[k] else X[k]
+        st = seat(start, held, scene_xyz_W, clearance=config.place_seat_clearance)
+        if st is None:
+            seats.append(None)
+            continue
+        if hint is not None:
+            hint[k] = st.X_WG[:3, :3] @ X[k, :3, :3].T @ hint[k]
+        X[k] = st.X_WG
+        seats.append([round(1e3 * st.lift, 1), round(float(np.degrees(st.tilt)), 1), bool(below[k])])
+    info = {**proposals.info, "seat": seats}
+    if hint is not None:
+        info["approach_hint_W"] = hint
+    return PoseProposals(X, proposals.scores, proposals.stage, info)
+
+
+def place_candidates(pool: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray,
+                     config: SupervisorConfig, floor_z: float | None) -> tuple[PoseProposals, int]:
+    """The place candidates planned from ``pool``: seated where ``config.place_seat`` is set, then
+    the first ``num_candidates`` above the floor, releases from above first where
+    ``config.place_down_cone_deg`` is set; and the number skipped for going below the floor."""
+    if config.place_seat:
+        pool = seated(pool, grasp_xyz_G, scene_xyz_W, config, floor_z)
+    return above_floor(pool, grasp_xyz_G, config, floor_z, prefer=from_above(pool, config.place_down_cone_deg))
+
+
+def search_order(proposals: PoseProposals) -> list[int]:
+    """Indices of ``proposals`` in the order a place search tries them: those marked
+    ``info["from_above"]`` first, each group in rank order."""
+    above = proposals.info.get("from_above")
+    if above is None:
+        return list(range(len(proposals)))
+    return sorted(range(len(proposals)), key=lambda j: not above[j])
