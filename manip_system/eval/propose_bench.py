@@ -11,9 +11,11 @@ valid proposal among the top 10.
 With ``as_stack``, each stage is also scored as the full stack would use it
 (:mod:`manip_system.systems.release_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
 the stack asks for ``proposal_pool`` candidates, seats bottle releases on the support the clouds
-show, skips candidates whose grasp cloud reaches below the table and tries mug releases from above
-first; ``stack_top1`` scores the candidate it would try first. Pick centering and the planner's
-choices are not modelled (they need the robot).
+show, skips candidates whose grasp cloud reaches below the table, tries mug releases from above
+first and threads each on the peg its handle meets; ``stack_top1`` scores the candidate it would
+try first. Pick centering, the held object's points from the pick (the threading here finds the peg
+with the grasp cloud's points beyond the finger pads) and the planner's choices are not modelled:
+they need the robot.
 """
 
 from __future__ import annotations
@@ -234,7 +236,7 @@ class _Scores:
 
 #: The supervisor settings :class:`_StackView` uses (recorded in the report).
 _STACK_FIELDS = ("num_candidates", "proposal_pool", "floor_margin", "place_seat", "place_seat_clearance",
-                 "place_down_cone_deg")
+                 "place_down_cone_deg", "place_thread_hole")
 
 
 class _StackView:
@@ -254,6 +256,8 @@ class _StackView:
 
         if stage == "place":
             kept, _ = release_pool.place_candidates(pool, grasp_xyz_G, scene_xyz_W, self.config, self.floor_z)
+            if self.config.place_thread_hole:
+                kept = release_pool.threaded_releases(kept, grasp_xyz_G, scene_xyz_W)
         else:
             kept, _ = release_pool.above_floor(pool, grasp_xyz_G, self.config, self.floor_z)
         return np.asarray(kept.X_WG)[release_pool.search_order(kept)]

@@ -27,7 +27,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manip_system.systems.release_turns import rotated_about_point, rotation_about
+from manip_system.systems.release_turns import (
+    Axis,
+    line_near,
+    refine_axis,
+    rotated_about_point,
+    rotation_about,
+)
+
+#: The held mug's body is fitted to the grasp cloud this far beyond the finger pads along +z_G [m]
+#: (nearer, the fingers' own points).
+BODY_MARGIN = 0.02
+
+#: A release is threaded on a peg only when the hole's axis lies within 45 degrees of it (the place
+#: model's releases are a median 16-18 degrees off a valid one on unseen mugs).
+THREAD_MIN_COS = float(np.cos(np.radians(45.0)))
 
 
 @dataclass(frozen=True)
@@ -266,3 +280,45 @@ def hang_slide(
             s = float(s + extra)
             return s if s <= last - tip_margin else None
     return None
+
+
+def off_post(X_WG: np.ndarray, hole: Hole, peg: Axis, scene_xyz_W: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(X_WG`` slid up the ``peg`` until the held body, swinging down to hang from the ``hole``,
+    clears the scene (:func:`hang_slide`), the slide [m]): unmoved, 0, when it already does or no
+    slide does."""
+    d = hang_slide(X_WG, hole, peg.point, peg.direction, scene_xyz_W) or 0.0
+    if not d:
+        return X_WG, 0.0
+    out = np.array(X_WG, dtype=np.float64)
+    out[:3, 3] += d * (peg.direction if peg.direction[2] >= 0 else -peg.direction)
+    return out, d
+
+
+@dataclass(frozen=True)
+class Threading:
+    """A release threaded on a peg (:func:`thread_on_peg`): the pose ``X_WG`` [4, 4], the ``peg``
+    it was threaded on, how far the hole moved to reach it (``thread_m``) and the slide up the peg
+    off its post (``post_m``) [m]."""
+
+    X_WG: np.ndarray
+    peg: Axis
+    thread_m: float
+    post_m: float
+
+
+def thread_on_peg(X_WG: np.ndarray, hole: Hole, axis: Axis | None, scene_xyz_W: np.ndarray,
+                  min_cos: float = THREAD_MIN_COS) -> Threading | None:
+    """The release ``X_WG`` threaded on the peg its held object meets (``axis``, from
+    :func:`.release_turns.peg_axis`; without one, the line the scene points near the hole's centre
+    lie along) and slid off the post (:func:`off_post`); None when no peg is found or the hole's
+    axis lies more than ``arccos(min_cos)`` from it."""
+    X = np.asarray(X_WG, dtype=np.float64)
+    peg = axis if axis is not None else line_near(X[:3, :3] @ hole.centre + X[:3, 3], scene_xyz_W)
+    if peg is not None and peg is not axis:
+        peg = refine_axis(peg, scene_xyz_W)
+    if peg is None or abs(float(X[:3, :3] @ hole.axis @ peg.direction)) < min_cos:
+        return None
+    X_thr = threaded(X, hole, peg.point, peg.direction)
+    thread_m = float(np.linalg.norm((X_thr[:3, :3] - X[:3, :3]) @ hole.centre + X_thr[:3, 3] - X[:3, 3]))
+    X_off, post_m = off_post(X_thr, hole, peg, scene_xyz_W)
+    return Threading(X_off, peg, thread_m, post_m)

@@ -5,7 +5,8 @@ pool (``SupervisorConfig.proposal_pool`` candidates when it knows the floor) int
 ``num_candidates`` it plans: place candidates are seated on the support under the held object where
 ``place_seat`` is set (:mod:`.release_seat`), candidates whose grasp cloud would reach below the
 floor are skipped, and with ``place_down_cone_deg`` the releases from above are taken first and
-searched first (:func:`search_order`). The same steps serve ``bench propose --as-stack``, which
+searched first (:func:`search_order`); a mug release is then threaded on the peg its handle meets
+as the search reaches it (:func:`threaded_releases` does it for all at once). The same steps serve ``bench propose --as-stack``, which
 scores the candidate the stack would try first beside the model's own best.
 """
 
@@ -16,7 +17,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from manip_system.core.types import PoseProposals
+from manip_system.systems.held_body import BODY_MARGIN, fit_body, fit_hole, thread_on_peg
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
+from manip_system.systems.release_turns import peg_axis, refine_axis
 
 if TYPE_CHECKING:  # the supervisor imports this module
     from manip_system.systems.supervisor import SupervisorConfig
@@ -114,3 +117,26 @@ def search_order(proposals: PoseProposals) -> list[int]:
     if above is None:
         return list(range(len(proposals)))
     return sorted(range(len(proposals)), key=lambda j: not above[j])
+
+
+def threaded_releases(proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray,
+                      held_xyz_G: np.ndarray | None = None) -> PoseProposals:
+    """``proposals`` with each release threaded on the peg its held object meets, the handle's hole
+    fitted to the grasp cloud (:func:`.held_body.thread_on_peg`, as the supervisor's place search
+    does with ``place_thread_hole`` before planning each one); ``info["threaded"]`` marks them.
+    ``held_xyz_G``: the held object's points in G that find the peg (the supervisor's come from the
+    pick; default: the grasp cloud beyond the finger pads)."""
+    grasp = np.asarray(grasp_xyz_G, dtype=np.float64).reshape(-1, 3)
+    body = fit_body(beyond_fingers(grasp, margin=BODY_MARGIN))
+    hole = fit_hole(grasp, body) if body is not None else None
+    X = np.array(proposals.X_WG, dtype=float)
+    done = [False] * len(X)
+    if hole is not None:
+        held = beyond_fingers(grasp) if held_xyz_G is None else np.asarray(held_xyz_G, dtype=np.float64)
+        for k in range(len(X)):
+            axis = peg_axis(X[k], held, scene_xyz_W) if len(held) else None
+            axis = None if axis is None else refine_axis(axis, scene_xyz_W)
+            thr = thread_on_peg(X[k], hole, axis, scene_xyz_W)
+            if thr is not None:
+                X[k], done[k] = thr.X_WG, True
+    return PoseProposals(X, proposals.scores, proposals.stage, {**proposals.info, "threaded": done})

@@ -50,18 +50,19 @@ from manip_system.sim.tasks import inspection_pose
 from manip_system.systems import release_pool
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.held_body import (
+    BODY_MARGIN,
     Body,
     Hole,
     fit_body,
     fit_hole,
-    hang_slide,
+    off_post,
     peg_through_body,
-    threaded,
+    thread_on_peg,
 )
 from manip_system.systems.observer import Observation, ObservationRequest
 from manip_system.systems.proposer import ProposalRequest, ProposalResult
 from manip_system.systems.release_seat import beyond_fingers
-from manip_system.systems.release_turns import line_near, peg_axis, refine_axis, turned
+from manip_system.systems.release_turns import peg_axis, refine_axis, turned
 
 #: Keys of :attr:`SupervisorState.timings` (wall seconds).
 TIMING_KEYS = ("perception", "proposal", "planning", "execution")
@@ -349,12 +350,6 @@ def _describe(rejections: tuple[Rejection, ...], n: int = 3) -> str:
 _SET_ASIDE = "placing_motion"
 #: Approach directions closer than 10 degrees count as the same one.
 _SAME_DIRECTION_COS = float(np.cos(np.radians(10.0)))
-#: A release is threaded on a peg only when the hole's axis lies within 45 degrees of it (the place
-#: model's releases are a median 16-18 degrees off a valid one on unseen mugs).
-_THREAD_MIN_COS = float(np.cos(np.radians(45.0)))
-#: The held mug's body is fitted to the inspected grasp cloud this far beyond the finger pads along
-#: +z_G [m] (nearer, the fingers' own points).
-_BODY_MARGIN = 0.02
 
 
 class _PlaceSearch:
@@ -778,7 +773,7 @@ class Supervisor(LeafSystem):
         search = _PlaceSearch(planner, q_cmd, held, cloud, s.grasp.xyz if s.grasp is not None else None)
         fitted = None  # the held body, for the body test and the hole
         if (cfg.place_min_body_radii is not None or cfg.place_thread_hole) and s.grasp is not None:
-            fitted = fit_body(beyond_fingers(s.grasp.xyz, margin=_BODY_MARGIN))
+            fitted = fit_body(beyond_fingers(s.grasp.xyz, margin=BODY_MARGIN))
         hole = fit_hole(s.grasp.xyz, fitted) if cfg.place_thread_hole and fitted is not None else None
         body = fitted if cfg.place_min_body_radii is not None else None
         rejections, tried, set_aside = [], False, []
@@ -848,8 +843,7 @@ class Supervisor(LeafSystem):
         an approach off the peg it meets (``place_peg_cone_deg``, unless ``off_peg``), or, with the
         held object's ``body`` (:func:`.held_body.fit_body`), the peg through it)``.
         With the handle's ``hole`` (:func:`.held_body.fit_hole`) and a peg met, the candidate is
-        first threaded on the peg (:func:`.held_body.threaded`) and slid off the post
-        (:meth:`_off_post`). Rejections of the candidate as proposed are appended to
+        first threaded on the peg and slid off the post (:func:`.held_body.thread_on_peg`). Rejections of the candidate as proposed are appended to
         ``rejections``."""
         cfg = self.config
         at_pose = aside = False  # at_pose: the candidate as proposed failed at the place pose itself
@@ -861,14 +855,9 @@ class Supervisor(LeafSystem):
             axis = None if axis is None else refine_axis(axis, s.scene.xyz)
         thread_m = post_m = 0.0
         was_threaded = False
-        if hole is not None and not exact:
-            peg = axis if axis is not None else line_near(X[:3, :3] @ hole.centre + X[:3, 3], s.scene.xyz)
-            if peg is not None and peg is not axis:
-                peg = refine_axis(peg, s.scene.xyz)
-            if peg is not None and abs(float(X[:3, :3] @ hole.axis @ peg.direction)) >= _THREAD_MIN_COS:
-                X_thr = threaded(X, hole, peg.point, peg.direction)
-                thread_m = float(np.linalg.norm((X_thr[:3, :3] - X[:3, :3]) @ hole.centre + X_thr[:3, 3] - X[:3, 3]))
-                (X, post_m), axis, was_threaded = self._off_post(X_thr, hole, peg, s), peg, True
+        thr = thread_on_peg(X, hole, axis, s.scene.xyz) if hole is not None and not exact else None
+        if thr is not None:
+            X, axis, thread_m, post_m, was_threaded = thr.X_WG, thr.peg, thr.thread_m, thr.post_m, True
         if body is not None and axis is not None:
             radii = peg_through_body(body, X, axis.point, axis.direction)
             if radii < cfg.place_min_body_radii:
@@ -885,7 +874,7 @@ class Supervisor(LeafSystem):
                 break  # it failed on the way there, which turning the release does not change
             post_t = post_m if not moved else 0.0
             if turn and was_threaded:  # a turn moves the body, and where it swings
-                X_t, post_t = self._off_post(X_t, hole, axis, s)
+                X_t, post_t = off_post(X_t, hole, axis, s.scene.xyz)
             if exact:
                 approaches = [h]
             elif along is not None and (moved or cfg.place_along_peg):
@@ -918,18 +907,6 @@ class Supervisor(LeafSystem):
                     at_pose = True  # read only before the first turn, i.e. for the candidate itself
                     break
         return None, aside
-
-    @staticmethod
-    def _off_post(X_WG: np.ndarray, hole: Hole, peg, s: SupervisorState) -> tuple[np.ndarray, float]:
-        """``(X_WG`` slid up the ``peg`` until the held body, swinging down to hang from the ``hole``,
-        clears the scene (:func:`.held_body.hang_slide`), the slide [m]): unmoved, 0, when it
-        already does or no slide does."""
-        d = hang_slide(X_WG, hole, peg.point, peg.direction, s.scene.xyz) or 0.0
-        if not d:
-            return X_WG, 0.0
-        out = np.array(X_WG, dtype=np.float64)
-        out[:3, 3] += d * (peg.direction if peg.direction[2] >= 0 else -peg.direction)
-        return out, d
 
     def _release_poses(self, X_WG: np.ndarray, hint: np.ndarray | None, axis, along: np.ndarray | None,
                        turnable: bool, turns: tuple[float, ...] | None = None

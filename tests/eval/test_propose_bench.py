@@ -44,19 +44,29 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
     assert report["machine"]["torch_threads"] == 1
 
 
-def test_as_stack_scores_the_seated_release_the_stack_would_try_first(tmp_path: Path) -> None:
-    """On the stored bottle scene the model's best release is within tolerance but 3.9 degrees off;
-    seated on the tray's floor as the stack does, the first release tried is within 1 degree."""
-    report = propose_bench.run("bottle_on_tray", scenes=1, splits=("default",), stages=("place",),
-                               cache=_cache_of_the_stored_scene(tmp_path), seed=0, threads=1, as_stack=True,
-                               progress=False)
+@pytest.mark.parametrize("task, raw_ok, raw_deg, stack_deg, stack_m", [
+    # the model's best bottle release is within tolerance but 3.9 degrees off; seated on the tray's
+    # floor, within 1.5
+    ("bottle_on_tray", True, 3.85, 1.5, 0.005),
+    # the model's best mug release misses, 1.1 cm and 6.2 degrees off; threaded on the peg, a hit
+    ("mug_on_hanger", False, 6.22, 4.0, 0.008),
+])
+def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, task: str, raw_ok: bool,
+                                                                raw_deg: float, stack_deg: float,
+                                                                stack_m: float) -> None:
+    folder = tmp_path / "heldout" / task / "default"
+    folder.mkdir(parents=True)
+    shutil.copy(DATA / f"heldout_{task}.npz", folder / "demo_0000.npz")
+    report = propose_bench.run(task, scenes=1, splits=("default",), stages=("place",), cache=tmp_path / "heldout",
+                               seed=0, threads=1, as_stack=True, progress=False)
     place = report["splits"]["default"]["place"]
-    assert place["top1"] == 1.0 and place["stack_top1"] == 1.0
-    assert place["top1_angle_error_median_deg"] == pytest.approx(3.85, abs=0.5)
-    assert place["stack_top1_angle_error_median_deg"] < 1.5
-    assert place["stack_top1_position_error_median_m"] < 0.005
-    assert report["stack"]["proposal_pool"] == 30 and report["stack"]["config"]["place_seat"] is True
-    assert report["stack"]["floor_z"] == 0.0
+    assert place["top1_per_scene"] == [raw_ok] and place["stack_top1_per_scene"] == [True]
+    assert place["top1_angle_error_median_deg"] == pytest.approx(raw_deg, abs=0.5)
+    assert place["stack_top1_angle_error_median_deg"] < stack_deg
+    assert place["stack_top1_position_error_median_m"] < stack_m
+    config = report["stack"]["config"]
+    assert report["stack"]["proposal_pool"] == 30 and report["stack"]["floor_z"] == 0.0
+    assert config["place_seat"] is (task == "bottle_on_tray") and config["place_thread_hole"] is (task != "bottle_on_tray")
 
 
 def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys) -> None:

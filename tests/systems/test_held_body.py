@@ -16,6 +16,7 @@ from manip_system.systems import SupervisorConfig
 from manip_system.systems import supervisor as sup_mod
 from manip_system.systems.full_stack import default_supervisor_config
 from manip_system.systems.held_body import (
+    BODY_MARGIN,
     Body,
     Hole,
     fit_body,
@@ -23,6 +24,7 @@ from manip_system.systems.held_body import (
     hang_slide,
     line_distance,
     peg_through_body,
+    thread_on_peg,
     threaded,
 )
 from manip_system.systems.release_seat import beyond_fingers
@@ -326,3 +328,29 @@ def test_a_threaded_release_is_slid_off_the_post_until_the_hanging_body_clears_i
     short = _hanger_points(rng, root, peg_dir, mug.radius + 0.008, post_radius=0.009)
     X = threaded(_hole_pose(X_GH, root + (mug.radius - 0.002) * peg_dir, peg_dir), hole, root, peg_dir)
     assert hang_slide(X, hole, root, peg_dir, short) is None
+
+
+def test_thread_on_peg_finds_the_peg_by_the_hole_threads_and_slides_off_the_post() -> None:
+    """A release with the true hole 8 mm beside the peg, 2 mm under a body radius from the post: with
+    no peg axis given, the peg is found from the scene points near the fitted hole; the release is
+    threaded (the fitted hole on the peg's axis, 8 mm or so moved) and slid up off the post, as
+    :func:`threaded` and :func:`hang_slide` do one after the other. A hole 60 degrees off the peg is
+    not threaded."""
+    rng = np.random.default_rng(4)
+    mug = Mug.sample(rng, "seen")
+    cloud, X_GH = _mug_cloud_G(mug, np.pi, np.array([0.0, 1.0, 0.2]) / np.hypot(1.0, 0.2), rng)
+    hole = fit_hole(cloud, fit_body(beyond_fingers(cloud, margin=BODY_MARGIN)))
+    root, peg_dir = np.array([0.6, 0.0, 0.35]), np.array([np.cos(0.24), 0.0, np.sin(0.24)])
+    scene = _hanger_points(rng, root, peg_dir, 0.13, post_radius=0.009)
+    X = _hole_pose(X_GH, root + (mug.radius - 0.002) * peg_dir + np.array([0.0, 0.008, 0.0]), peg_dir)
+    thr = thread_on_peg(X, hole, None, scene)
+    assert thr is not None
+    assert abs(float(thr.peg.direction @ peg_dir)) > np.cos(np.radians(3.0))
+    c = thr.X_WG[:3, :3] @ hole.centre + thr.X_WG[:3, 3]
+    assert line_distance(root, peg_dir, c, thr.X_WG[:3, :3] @ hole.axis) < 0.003
+    assert 0.004 < thr.thread_m < 0.02 and 0.0 < thr.post_m <= 0.03
+    X_thr = threaded(X, hole, thr.peg.point, thr.peg.direction)
+    assert thr.post_m == hang_slide(X_thr, hole, thr.peg.point, thr.peg.direction, scene)
+    off = _hole_pose(X_GH, root + (mug.radius - 0.002) * peg_dir,
+                     rotation_about(np.array([0.0, 0.0, 1.0]), np.radians(60.0)) @ peg_dir)
+    assert thread_on_peg(off, hole, None, scene) is None
