@@ -9,13 +9,14 @@ on the peg) reached by a
 valid proposal among the top 10.
 
 With ``as_stack``, each stage is also scored as the full stack would use it
-(:mod:`manip_system.systems.release_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
+(:mod:`manip_system.systems.candidate_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
 the stack asks for ``proposal_pool`` candidates, seats bottle releases on the support the clouds
 show, skips candidates whose grasp cloud reaches below the table, tries mug releases from above
-first and threads each on the peg its handle meets; ``stack_top1`` scores the candidate it would
-try first. Pick centering, the held object's points from the pick (the threading here finds the peg
-with the grasp cloud's points beyond the finger pads) and the planner's choices are not modelled:
-they need the robot.
+first and threads each on the peg its handle meets; pick candidates are centred on the pads and
+backed off as the planner does, those still off the pads' middle last. ``stack_top1`` scores the
+candidate it would try first. The planner's reachability and collision checks (which skip
+candidates) and the held object's points from the pick (the threading here finds the peg with
+the grasp cloud's points beyond the finger pads) are not modelled: they need the robot's state.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from manip_system.learning.dataset import STAGES, Demo, load_demos
 from manip_system.learning.pose_model import load_task_models
 from manip_system.sim.objects import FAMILIES
 from manip_system.sim.scenario import TableSpec
-from manip_system.sim.tasks import SPLITS, TASK_OBJECTS
+from manip_system.sim.tasks import GRASP_OPENING, SPLITS, TASK_OBJECTS
 
 #: Held-out scene seeds start here (training demonstrations use seeds from 0).
 HELDOUT_SEED = 10_000
@@ -235,29 +236,46 @@ class _Scores:
 
 
 #: The supervisor settings :class:`_StackView` uses (recorded in the report).
-_STACK_FIELDS = ("num_candidates", "proposal_pool", "floor_margin", "place_seat", "place_seat_clearance",
-                 "place_down_cone_deg", "place_thread_hole")
+_STACK_FIELDS = ("num_candidates", "proposal_pool", "floor_margin", "pick_off_center", "place_seat",
+                 "place_seat_clearance", "place_down_cone_deg", "place_thread_hole")
 
 
 class _StackView:
     """The candidates the full stack of ``task`` would plan, in the order it tries them, from a
-    proposer's pool (:mod:`manip_system.systems.release_pool`; the table top is the floor)."""
+    proposer's pool (:mod:`manip_system.systems.candidate_pool`; the table top is the floor; pick
+    centring uses the planner of a station of ``task``, built on first use)."""
 
     def __init__(self, task: str, num_candidates: int) -> None:
         from manip_system.systems.full_stack import default_supervisor_config
 
+        self.task = task
         self.config = dataclasses.replace(default_supervisor_config(task), num_candidates=num_candidates)
         self.pool_size = max(num_candidates, self.config.proposal_pool)
         self.floor_z = TableSpec().top_z
+        self._planner = None
+
+    def planner(self):
+        if self._planner is None:
+            from manip_system.sim.station import build_station
+            from manip_system.sim.tasks import sample_task_scenario
+            from manip_system.systems.full_stack import default_planner_config, station_planner
+
+            station = build_station(sample_task_scenario(self.task, 0, "default"))
+            self._planner = station_planner(station, default_planner_config(self.task))
+        return self._planner
 
     def tried(self, stage: str, pool, scene_xyz_W: np.ndarray, grasp_xyz_G: np.ndarray) -> np.ndarray:
         """``[<=K, 4, 4]`` the poses the stack would plan, first tried first."""
-        from manip_system.systems import release_pool
+        from manip_system.systems import candidate_pool
 
-        if stage == "place":
-            kept, _ = release_pool.place_candidates(pool, grasp_xyz_G, scene_xyz_W, self.config, self.floor_z)
-            if self.config.place_thread_hole:
-                kept = release_pool.threaded_releases(kept, grasp_xyz_G, scene_xyz_W)
-        else:
-            kept, _ = release_pool.above_floor(pool, grasp_xyz_G, self.config, self.floor_z)
-        return np.asarray(kept.X_WG)[release_pool.search_order(kept)]
+        if stage == "pick":
+            kept, _ = candidate_pool.above_floor(pool, grasp_xyz_G, self.config, self.floor_z)
+            if len(kept) == 0:
+                return np.zeros((0, 4, 4))
+            picks = candidate_pool.pick_candidates(kept, scene_xyz_W, self.planner(), GRASP_OPENING[self.task],
+                                                   self.config)
+            return picks.in_order()
+        kept, _ = candidate_pool.place_candidates(pool, grasp_xyz_G, scene_xyz_W, self.config, self.floor_z)
+        if self.config.place_thread_hole:
+            kept = candidate_pool.threaded_releases(kept, grasp_xyz_G, scene_xyz_W)
+        return np.asarray(kept.X_WG)[candidate_pool.search_order(kept)]

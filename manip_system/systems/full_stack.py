@@ -223,6 +223,12 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     return SupervisorConfig(place_seat=True, pick_off_center=BOTTLE_PICK_OFF_CENTER)
 
 
+def station_planner(station: Station, config: PlannerConfig) -> Planner:
+    """The planner of ``station``'s iiwa and WSG, with ``config``."""
+    return Planner(CollisionModel(station.diagram, station.plant, station.scene_graph, iiwa=station.robot.iiwa,
+                                  wsg=station.robot.wsg, config=config))
+
+
 def build_full_stack(
     scenario: Scenario,
     *,
@@ -273,8 +279,7 @@ def build_full_stack(
             builder.Connect(st.GetOutputPort(f"{cam.name}.{kind}"), observer.GetInputPort(f"{cam.name}.{kind}"))
     proposer = builder.AddNamedSystem("proposer", PoseProposer(pick_proposer, place_proposer))
 
-    planner = Planner(CollisionModel(station.diagram, station.plant, station.scene_graph, iiwa=station.robot.iiwa,
-                                     wsg=station.robot.wsg, config=planner_config))
+    planner = station_planner(station, planner_config)
     opening = GRASP_OPENING[task]
     grasp_pick = gripper_cloud(station.plant, station.scene_graph, station.robot.wsg, opening)
     supervisor = builder.AddNamedSystem("supervisor", Supervisor(

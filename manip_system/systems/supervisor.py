@@ -47,7 +47,7 @@ from manip_system.planning.plans import GripperAction, KeyPose, Plan, PlanSegmen
 from manip_system.planning.timing import time_parameterize
 from manip_system.sim.perception import GraspCrop
 from manip_system.sim.tasks import inspection_pose
-from manip_system.systems import release_pool
+from manip_system.systems import candidate_pool
 from manip_system.systems.approach import directions_around, rank_approaches
 from manip_system.systems.held_body import (
     BODY_MARGIN,
@@ -560,18 +560,14 @@ class Supervisor(LeafSystem):
                                     "the gripper below the floor")
             self._draw_poses("pick_candidates", proposals.X_WG)
             t0 = time.perf_counter()
-            X_centered, shifts = self.planner.center_grasps(proposals.X_WG, s.scene.xyz, self.opening)
-            X_backed, backs = self.planner.back_off_grasps(X_centered, s.scene.xyz, self.opening)
-            proposals = dataclasses.replace(proposals, X_WG=X_backed)
+            picks = candidate_pool.pick_candidates(proposals, s.scene.xyz, self.planner, self.opening, cfg)
+            proposals, order = picks.proposals, picks.order
             s = self._info(s, pick_centering_mm=s.info.get("pick_centering_mm", []) + [
-                [round(1000 * float(d), 1) for d in shifts]], pick_backoff_mm=s.info.get("pick_backoff_mm", []) + [
-                [round(1000 * float(d), 1) for d in backs]])
-            order = None
-            if cfg.pick_off_center is not None:
-                off = np.abs(self.planner.centering_residuals(proposals.X_WG, s.scene.xyz, self.opening))
-                late = off > cfg.pick_off_center
-                order = np.argsort(late, kind="stable")
-                s = self._info(s, pick_off_center=s.info.get("pick_off_center", []) + [np.flatnonzero(late).tolist()])
+                [round(1000 * float(d), 1) for d in picks.shifts]], pick_backoff_mm=s.info.get("pick_backoff_mm", [])
+                + [[round(1000 * float(d), 1) for d in picks.backs]])
+            if picks.late is not None:
+                s = self._info(s, pick_off_center=s.info.get("pick_off_center", []) + [
+                    np.flatnonzero(picks.late).tolist()])
             q = np.asarray(self._q_cmd.Eval(context), dtype=float)
             out = self.planner.filter_candidates(proposals, q, stage="pick", cloud_xyz_W=s.scene.xyz,
                                                  opening=self.opening, order=order)
@@ -656,7 +652,7 @@ class Supervisor(LeafSystem):
             if res.proposals is None or len(res.proposals) == 0:
                 return self._finish(s, t, Outcome.NO_FEASIBLE_PLACE,
                                     f"the place proposer returned no candidates{': ' + res.error if res.error else ''}")
-            proposals, below = release_pool.place_candidates(res.proposals, s.grasp.xyz, s.scene.xyz, cfg,
+            proposals, below = candidate_pool.place_candidates(res.proposals, s.grasp.xyz, s.scene.xyz, cfg,
                                                              self.floor_z)
             s = self._info(s, place_below_floor=s.info.get("place_below_floor", []) + [below])
             if "from_above" in proposals.info:
@@ -779,7 +775,7 @@ class Supervisor(LeafSystem):
         rejections, tried, set_aside = [], False, []
         no_peg = None  # with ``place_need_peg``: the first plan meeting no peg, returned when nothing else has one
         # releases from above first (``place_down_cone_deg``), each group in rank order
-        order = release_pool.search_order(proposals)
+        order = candidate_pool.search_order(proposals)
         t0 = time.perf_counter()
         for k, i in enumerate(order):
             X = proposals.X_WG[i]
@@ -966,16 +962,16 @@ class Supervisor(LeafSystem):
 
     def _above_floor(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray,
                      prefer: np.ndarray | None = None) -> tuple[PoseProposals, int]:
-        """:func:`.release_pool.above_floor` with this supervisor's config and floor."""
-        return release_pool.above_floor(proposals, grasp_xyz_G, self.config, self.floor_z, prefer)
+        """:func:`.candidate_pool.above_floor` with this supervisor's config and floor."""
+        return candidate_pool.above_floor(proposals, grasp_xyz_G, self.config, self.floor_z, prefer)
 
     def _from_above(self, proposals: PoseProposals) -> np.ndarray | None:
-        """:func:`.release_pool.from_above` with ``place_down_cone_deg``."""
-        return release_pool.from_above(proposals, self.config.place_down_cone_deg)
+        """:func:`.candidate_pool.from_above` with ``place_down_cone_deg``."""
+        return candidate_pool.from_above(proposals, self.config.place_down_cone_deg)
 
     def _seated(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray) -> PoseProposals:
-        """:func:`.release_pool.seated` with this supervisor's config and floor."""
-        return release_pool.seated(proposals, grasp_xyz_G, scene_xyz_W, self.config, self.floor_z)
+        """:func:`.candidate_pool.seated` with this supervisor's config and floor."""
+        return candidate_pool.seated(proposals, grasp_xyz_G, scene_xyz_W, self.config, self.floor_z)
 
     def _approaches(self, X_WG: np.ndarray, s: SupervisorState, hint: np.ndarray | None,
                     search: _PlaceSearch) -> list[np.ndarray]:

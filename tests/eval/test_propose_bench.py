@@ -45,7 +45,7 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("task, raw_ok, raw_deg, stack_deg, stack_m", [
-    # the model's best bottle release is within tolerance but 3.9 degrees off; seated on the tray's
+    # place: the model's best bottle release is within tolerance but 3.9 degrees off; seated on the tray's
     # floor, within 1.5
     ("bottle_on_tray", True, 3.85, 1.5, 0.005),
     # the model's best mug release misses, 1.1 cm and 6.2 degrees off; threaded on the peg, a hit
@@ -57,9 +57,11 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     folder = tmp_path / "heldout" / task / "default"
     folder.mkdir(parents=True)
     shutil.copy(DATA / f"heldout_{task}.npz", folder / "demo_0000.npz")
-    report = propose_bench.run(task, scenes=1, splits=("default",), stages=("place",), cache=tmp_path / "heldout",
-                               seed=0, threads=1, as_stack=True, progress=False)
-    place = report["splits"]["default"]["place"]
+    report = propose_bench.run(task, scenes=1, splits=("default",), cache=tmp_path / "heldout", seed=0, threads=1,
+                               as_stack=True, progress=False)
+    pick, place = report["splits"]["default"]["pick"], report["splits"]["default"]["place"]
+    # the grasp tried first, centred on the pads by the planner's geometry, stays a valid one
+    assert pick["top1"] == 1.0 and pick["stack_top1"] == 1.0 and pick["stack_top1_position_error_median_m"] < 0.003
     assert place["top1_per_scene"] == [raw_ok] and place["stack_top1_per_scene"] == [True]
     assert place["top1_angle_error_median_deg"] == pytest.approx(raw_deg, abs=0.5)
     assert place["stack_top1_angle_error_median_deg"] < stack_deg

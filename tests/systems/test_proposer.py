@@ -16,8 +16,8 @@ from manip_system.systems import (
     PoseProposer,
     ProposalRequest,
     SupervisorConfig,
+    candidate_pool,
     rank_approaches,
-    release_pool,
 )
 from manip_system.systems.approach import directions_around
 from manip_system.systems.supervisor import Supervisor
@@ -228,8 +228,8 @@ def test_releases_from_above_are_preferred_when_the_cone_is_set():
     kept, _ = Supervisor._above_floor(fake, props, np.zeros((5, 3)), prefer=prefer)
     np.testing.assert_array_equal(kept.X_WG, X[[0, 1, 3, 4]])  # filled up with the best other, in rank order
     assert kept.info["from_above"] == [False, True, True, True]
-    assert release_pool.search_order(kept) == [1, 2, 3, 0]  # from above first, each group in rank order
-    assert release_pool.search_order(props) == list(range(len(X)))  # unmarked: rank order
+    assert candidate_pool.search_order(kept) == [1, 2, 3, 0]  # from above first, each group in rank order
+    assert candidate_pool.search_order(props) == list(range(len(X)))  # unmarked: rank order
     fake.config = SupervisorConfig(num_candidates=3)
     assert Supervisor._from_above(fake, props) is None
     with pytest.raises(ValueError, match="place_down_cone_deg"):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from manip_system.core.types import PoseProposals
-from manip_system.systems import SupervisorConfig, release_pool
+from manip_system.systems import SupervisorConfig, candidate_pool
 from manip_system.systems.full_stack import default_supervisor_config
 from manip_system.systems.release_seat import (
     beyond_fingers,
@@ -158,10 +158,10 @@ def test_a_release_mirrored_under_the_plate_is_turned_over_onto_it() -> None:
     sup.floor_z = None
     assert sup._seated(props, grasp, plate).info["seat"] == [None]
     # the supervisor's whole place step: seated (turned over), then kept above the floor
-    kept, below = release_pool.place_candidates(props, grasp, plate, SupervisorConfig(place_seat=True), -0.05)
+    kept, below = candidate_pool.place_candidates(props, grasp, plate, SupervisorConfig(place_seat=True), -0.05)
     assert below == 0 and kept.info["seat"][0][2] is True
     np.testing.assert_allclose(kept.X_WG[0], out.X_WG[0], atol=1e-12)
     # unseated (the mug's settings) the mirrored release reaches under the floor and is skipped
-    kept, below = release_pool.place_candidates(props, grasp, plate, default_supervisor_config("mug_on_hanger"),
+    kept, below = candidate_pool.place_candidates(props, grasp, plate, default_supervisor_config("mug_on_hanger"),
                                                 -0.05)
     assert len(kept) == 0 and below == 1

@@ -1,8 +1,10 @@
-"""The candidates a supervisor plans, from the pool a proposer returned (numpy only, no simulator).
+"""The candidates a supervisor plans, from the pool a proposer returned (no simulator).
 
 Before any planning, the :class:`~manip_system.systems.supervisor.Supervisor` turns the proposer's
 pool (``SupervisorConfig.proposal_pool`` candidates when it knows the floor) into the
-``num_candidates`` it plans: place candidates are seated on the support under the held object where
+``num_candidates`` it plans: pick candidates are centred on the pads and backed off the part under
+their fingertips by the planner's geometry, those left off the pads' middle planned last
+(:func:`pick_candidates`); place candidates are seated on the support under the held object where
 ``place_seat`` is set (:mod:`.release_seat`), candidates whose grasp cloud would reach below the
 floor are skipped, and with ``place_down_cone_deg`` the releases from above are taken first and
 searched first (:func:`search_order`); a mug release is then threaded on the peg its handle meets
@@ -12,6 +14,8 @@ scores the candidate the stack would try first beside the model's own best.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -22,6 +26,7 @@ from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, t
 from manip_system.systems.release_turns import peg_axis, refine_axis
 
 if TYPE_CHECKING:  # the supervisor imports this module
+    from manip_system.planning.planner import Planner
     from manip_system.systems.supervisor import SupervisorConfig
 
 
@@ -98,6 +103,40 @@ def seated(proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.nd
     if hint is not None:
         info["approach_hint_W"] = hint
     return PoseProposals(X, proposals.scores, proposals.stage, info)
+
+
+@dataclass(frozen=True)
+class PickCandidates:
+    """Pick candidates ready to plan (:func:`pick_candidates`): ``proposals`` centred and backed
+    off, the ``shifts`` along y_G and ``backs`` along -z_G that made them [m], and with
+    ``pick_off_center`` set, which are still ``late`` (off the pads' middle by more) and the planning
+    ``order`` that puts them last (both None otherwise: rank order)."""
+
+    proposals: PoseProposals
+    shifts: np.ndarray
+    backs: np.ndarray
+    late: np.ndarray | None = None
+    order: np.ndarray | None = None
+
+    def in_order(self) -> np.ndarray:
+        """``[K, 4, 4]`` the candidates' poses in the order they are planned."""
+        X = np.asarray(self.proposals.X_WG)
+        return X if self.order is None else X[self.order]
+
+
+def pick_candidates(proposals: PoseProposals, scene_xyz_W: np.ndarray, planner: Planner, opening: float,
+                    config: SupervisorConfig) -> PickCandidates:
+    """``proposals`` centred along the pads on the scene points between them
+    (``Planner.center_grasps``) and backed off where the fingertips would close on a wider part
+    (``Planner.back_off_grasps``), with those left more than ``config.pick_off_center`` off the
+    pads' middle planned last."""
+    X_centered, shifts = planner.center_grasps(proposals.X_WG, scene_xyz_W, opening)
+    X_backed, backs = planner.back_off_grasps(X_centered, scene_xyz_W, opening)
+    proposals = dataclasses.replace(proposals, X_WG=X_backed)
+    if config.pick_off_center is None:
+        return PickCandidates(proposals, shifts, backs)
+    late = np.abs(planner.centering_residuals(proposals.X_WG, scene_xyz_W, opening)) > config.pick_off_center
+    return PickCandidates(proposals, shifts, backs, late, np.argsort(late, kind="stable"))
 
 
 def place_candidates(pool: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray,
