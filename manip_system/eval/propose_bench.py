@@ -237,7 +237,7 @@ class _Scores:
 
 #: The supervisor settings :class:`_StackView` uses (recorded in the report).
 _STACK_FIELDS = ("num_candidates", "proposal_pool", "floor_margin", "pick_off_center", "place_seat",
-                 "place_seat_clearance", "place_down_cone_deg", "place_thread_hole")
+                 "place_seated_first", "place_seat_clearance", "place_down_cone_deg", "place_thread_hole")
 
 
 class _StackView:

@@ -6,8 +6,8 @@ pool (``SupervisorConfig.proposal_pool`` candidates when it knows the floor) int
 their fingertips by the planner's geometry, those left off the pads' middle planned last
 (:func:`pick_candidates`); place candidates are seated on the support under the held object where
 ``place_seat`` is set (:mod:`.release_seat`), candidates whose grasp cloud would reach below the
-floor are skipped, and with ``place_down_cone_deg`` the releases from above are taken first and
-searched first (:func:`search_order`); a mug release is then threaded on the peg its handle meets
+floor are skipped, and the releases from above (``place_down_cone_deg``) and those seated on a
+support are taken first and searched first (:func:`search_order`); a mug release is then threaded on the peg its handle meets
 as the search reaches it (:func:`threaded_releases` does it for all at once). The same steps serve ``bench propose --as-stack``, which
 scores the candidate the stack would try first beside the model's own best.
 """
@@ -40,11 +40,13 @@ def floor_clear(X_WG: np.ndarray, grasp_xyz_G: np.ndarray, floor_z: float | None
 
 
 def above_floor(proposals: PoseProposals, grasp_xyz_G: np.ndarray, config: SupervisorConfig,
-                floor_z: float | None, prefer: np.ndarray | None = None) -> tuple[PoseProposals, int]:
+                floor_z: float | None, prefer: np.ndarray | None = None,
+                marks: dict[str, np.ndarray] | None = None) -> tuple[PoseProposals, int]:
     """The first ``config.num_candidates`` of ``proposals`` at which the grasp cloud stays above the
     floor (:func:`floor_clear` with ``config.floor_margin``), order kept, and the number of candidates
     skipped before the last of them for going below it. With ``prefer`` (``[K]`` bool), the
-    preferred ones are taken first and the rest fill up; ``info["from_above"]`` then marks them."""
+    preferred ones are taken first and the rest fill up. Each of ``marks`` (name: ``[K]`` bool) is
+    kept in ``info[name]`` for the candidates taken (:func:`search_order` reads them)."""
     K = config.num_candidates
     n = len(proposals)
     clear = floor_clear(np.asarray(proposals.X_WG), grasp_xyz_G, floor_z, config.floor_margin)
@@ -54,8 +56,9 @@ def above_floor(proposals: PoseProposals, grasp_xyz_G: np.ndarray, config: Super
         kept = np.sort(np.concatenate([np.flatnonzero(clear & prefer), np.flatnonzero(clear & ~prefer)])[:K])
     below = int(np.count_nonzero(~clear[: kept[-1] + 1])) if len(kept) else n
     out = proposals.take(kept)
-    if prefer is not None:
-        out = PoseProposals(out.X_WG, out.scores, out.stage, {**out.info, "from_above": prefer[kept].tolist()})
+    if marks:
+        out = PoseProposals(out.X_WG, out.scores, out.stage,
+                            {**out.info, **{name: np.asarray(m)[kept].tolist() for name, m in marks.items()}})
     return out, below
 
 
@@ -141,21 +144,32 @@ def pick_candidates(proposals: PoseProposals, scene_xyz_W: np.ndarray, planner: 
 
 def place_candidates(pool: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray,
                      config: SupervisorConfig, floor_z: float | None) -> tuple[PoseProposals, int]:
-    """The place candidates planned from ``pool``: seated where ``config.place_seat`` is set, then
-    the first ``num_candidates`` above the floor, releases from above first where
-    ``config.place_down_cone_deg`` is set; and the number skipped for going below the floor."""
+    """The place candidates planned from ``pool``, and the number skipped for going below the floor:
+    the first ``num_candidates`` above the floor, taking first the releases from above
+    (``config.place_down_cone_deg``, marked ``info["from_above"]``) and, with ``config.place_seat``
+    and ``place_seated_first``, the releases seated on a support (marked ``info["seated"]``; a
+    release with no support under it is planned as proposed, after the seated ones)."""
+    marks = {}
+    cone = from_above(pool, config.place_down_cone_deg)
+    if cone is not None:
+        marks["from_above"] = cone
     if config.place_seat:
         pool = seated(pool, grasp_xyz_G, scene_xyz_W, config, floor_z)
-    return above_floor(pool, grasp_xyz_G, config, floor_z, prefer=from_above(pool, config.place_down_cone_deg))
+        if config.place_seated_first and "seat" in pool.info:
+            marks["seated"] = np.array([st is not None for st in pool.info["seat"]], dtype=bool)
+    prefer = np.logical_and.reduce(list(marks.values())) if marks else None
+    return above_floor(pool, grasp_xyz_G, config, floor_z, prefer=prefer, marks=marks)
+
+
+#: The marks :func:`search_order` reads, first the strongest.
+_SEARCH_MARKS = ("from_above", "seated")
 
 
 def search_order(proposals: PoseProposals) -> list[int]:
     """Indices of ``proposals`` in the order a place search tries them: those marked
-    ``info["from_above"]`` first, each group in rank order."""
-    above = proposals.info.get("from_above")
-    if above is None:
-        return list(range(len(proposals)))
-    return sorted(range(len(proposals)), key=lambda j: not above[j])
+    ``info["from_above"]`` first, then those marked ``info["seated"]``, each group in rank order."""
+    marks = [proposals.info[m] for m in _SEARCH_MARKS if m in proposals.info]
+    return sorted(range(len(proposals)), key=lambda j: tuple(not m[j] for m in marks))
 
 
 def threaded_releases(proposals: PoseProposals, grasp_xyz_G: np.ndarray, scene_xyz_W: np.ndarray,

@@ -191,6 +191,11 @@ class SupervisorConfig:
             above it) before planning; one with no support found is planned as proposed. Off by
             default, set for the bottle by ``default_supervisor_config``: at the releases of learned
             bottle episodes the base lay 2-4 cm under the tray's plate as proposed.
+        place_seated_first: with ``place_seat``, the seated releases are kept and planned before
+            those with no support found under them (which are planned as proposed). On 20 held-out
+            bottle all-combined scenes, the release tried first was unseated in 4, 26-102 degrees
+            off a valid one, and in 2 of them a lower-ranked release seated within 0.5 cm and 1.2
+            degrees of one (``bench propose --as-stack``).
         place_seat_clearance: the base's height above the support at a seated release [m].
         place_down_cone_deg: place candidates whose approach axis z_G lies more than this many
             degrees from straight down are planned after the others, and only the first
@@ -237,6 +242,7 @@ class SupervisorConfig:
     place_min_body_radii: float | None = None
     place_thread_hole: bool = False
     place_seat: bool = False
+    place_seated_first: bool = True
     place_seat_clearance: float = 0.005
     place_down_cone_deg: float | None = None
     place_energy_ratio: float | None = 3.0
@@ -744,9 +750,9 @@ class Supervisor(LeafSystem):
         peg it would hang on (``place_turns_deg``; ``turn`` is the one planned [degrees], 0 if none).
         A (pose, approach) whose held object would run into a fixture (``place_max_inside``) is set
         aside; when no candidate has a plan without those, the candidates with one set aside are
-        searched again, in order, with them allowed. Candidates marked ``info["from_above"]`` are
-        searched before the others (each group in rank order). When no candidate has a plan on a
-        peg, the turnable ones are tried turned by ``place_last_turns_deg``. With ``place_need_peg``,
+        searched again, in order, with them allowed. Candidates marked ``info["from_above"]``, then
+        ``info["seated"]``, are searched before the others (:func:`.candidate_pool.search_order`).
+        When no candidate has a plan on a peg, the turnable ones are tried turned by ``place_last_turns_deg``. With ``place_need_peg``,
         a plan at which the held object meets no peg is returned only when no other candidate has one."""
         planner, cfg = self.planner, self.config
         q_cmd = np.asarray(self._q_cmd.Eval(context), dtype=float)
@@ -962,8 +968,10 @@ class Supervisor(LeafSystem):
 
     def _above_floor(self, proposals: PoseProposals, grasp_xyz_G: np.ndarray,
                      prefer: np.ndarray | None = None) -> tuple[PoseProposals, int]:
-        """:func:`.candidate_pool.above_floor` with this supervisor's config and floor."""
-        return candidate_pool.above_floor(proposals, grasp_xyz_G, self.config, self.floor_z, prefer)
+        """:func:`.candidate_pool.above_floor` with this supervisor's config and floor; ``prefer``
+        (releases from above) is kept as ``info["from_above"]``."""
+        return candidate_pool.above_floor(proposals, grasp_xyz_G, self.config, self.floor_z, prefer,
+                                          None if prefer is None else {"from_above": prefer})
 
     def _from_above(self, proposals: PoseProposals) -> np.ndarray | None:
         """:func:`.candidate_pool.from_above` with ``place_down_cone_deg``."""

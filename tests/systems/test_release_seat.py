@@ -3,6 +3,8 @@ supervisor seating its place candidates."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -165,3 +167,23 @@ def test_a_release_mirrored_under_the_plate_is_turned_over_onto_it() -> None:
     kept, below = candidate_pool.place_candidates(props, grasp, plate, default_supervisor_config("mug_on_hanger"),
                                                 -0.05)
     assert len(kept) == 0 and below == 1
+
+
+def test_seated_releases_are_kept_and_searched_before_unseated_ones() -> None:
+    """The best-ranked release lies over no support (planned as proposed), the second seats: the
+    seated one is searched first, unless ``place_seated_first`` is off; with more unseated ones than
+    ``num_candidates``, the seated one is still kept."""
+    X, n, plate = _release(20.0, -0.03, 0.0)
+    far = X.copy()
+    far[:3, 3] += (1.0, 0.0, 0.0)
+    grasp = _bottle_G()
+    props = PoseProposals(np.stack([far, far, X]), np.array([1.0, 0.8, 0.5]), "place", {})
+    cfg = SupervisorConfig(place_seat=True, num_candidates=2)
+    kept, below = candidate_pool.place_candidates(props, grasp, plate, cfg, -0.5)
+    assert below == 0 and kept.info["seated"] == [False, True]
+    assert candidate_pool.search_order(kept) == [1, 0]
+    assert kept.info["seat"][0] is None and kept.info["seat"][1][1] == pytest.approx(20.0, abs=1.0)
+    off = dataclasses.replace(cfg, place_seated_first=False)
+    kept, _ = candidate_pool.place_candidates(props, grasp, plate, off, -0.5)
+    assert "seated" not in kept.info and kept.info["seat"] == [None, None]  # the two far ones, in rank order
+    assert candidate_pool.search_order(kept) == [0, 1]
