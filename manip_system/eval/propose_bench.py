@@ -12,8 +12,9 @@ With ``as_stack``, each stage is also scored as the full stack would use it
 (:mod:`manip_system.systems.candidate_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
 the stack asks for ``proposal_pool`` candidates, seats bottle releases on the support the clouds
 show, skips candidates whose grasp cloud reaches below the table, tries mug releases from above
-first and threads each on the peg its handle meets; pick candidates are centred on the pads and
-backed off as the planner does, those still off the pads' middle last. ``stack_top1`` scores the
+first and threads each on the peg its handle meets; pick candidates (as sampled: the stack's
+default, without ``--refine-picks``) are centred on the pads and backed off as the planner does,
+those still off the pads' middle last. ``stack_top1`` scores the
 candidate it would try first. The planner's reachability and collision checks (which skip
 candidates) and the held object's points from the pick (the threading here finds the peg with
 the grasp cloud's points beyond the finger pads) are not modelled: they need the robot's state.
@@ -188,8 +189,8 @@ def _evaluate(
                 props = model.propose(s.scene, s.grasp, num_candidates, seed + i)
                 times.append(time.perf_counter() - t0)
                 raw.add(task, stage, demo, props.X_WG)
-                if stack is not None:
-                    pool = model.propose(s.scene, s.grasp, stack.pool_size, seed + i)
+                if stack is not None:  # the full stack proposes picks as sampled unless told to refine
+                    pool = stack.proposer(model).propose(s.scene, s.grasp, stack.pool_size, seed + i)
                     stacked.add(task, stage, demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
             res[stage] = {**raw.summary(), "scenes": len(demos)}
             if stack is not None:
@@ -198,7 +199,7 @@ def _evaluate(
     report["propose_seconds"] = float(np.median(times)) if times else float("nan")
     report["num_candidates"] = num_candidates
     if stack is not None:
-        report["stack"] = {"proposal_pool": stack.pool_size, "floor_z": stack.floor_z,
+        report["stack"] = {"proposal_pool": stack.pool_size, "floor_z": stack.floor_z, "pick_refinement": "off",
                            "config": {k: v for k, v in dataclasses.asdict(stack.config).items()
                                       if k in _STACK_FIELDS}}
     report["checkpoints"] = {s: m.info for s, m in models.items()}
@@ -253,6 +254,11 @@ class _StackView:
         self.pool_size = max(num_candidates, self.config.proposal_pool)
         self.floor_z = TableSpec().top_z
         self._planner = None
+
+    @staticmethod
+    def proposer(model):
+        """``model`` as the full stack proposes with it by default: pick proposals as sampled."""
+        return model.with_refinement(False) if model.stage == "pick" else model
 
     def planner(self):
         if self._planner is None:
