@@ -2,14 +2,18 @@
 
 Before any planning, the :class:`~manip_system.systems.supervisor.Supervisor` turns the proposer's
 pool (``SupervisorConfig.proposal_pool`` candidates when it knows the floor) into the
-``num_candidates`` it plans: pick candidates are centred on the pads and backed off the part under
-their fingertips by the planner's geometry, those left off the pads' middle planned last
-(:func:`pick_candidates`); place candidates are seated on the support under the held object where
-``place_seat`` is set (:mod:`.release_seat`), candidates whose grasp cloud would reach below the
-floor are skipped, and the releases from above (``place_down_cone_deg``) and those seated on a
-support are taken first and searched first (:func:`search_order`); a mug release is then threaded on the peg its handle meets
-as the search reaches it (:func:`threaded_releases` does it for all at once). The same steps serve ``bench propose --as-stack``, which
-scores the candidate the stack would try first beside the model's own best.
+``num_candidates`` it plans, skipping candidates whose grasp cloud would reach below the floor:
+
+- pick candidates are centred on the pads and backed off the part under their fingertips by the
+  planner's geometry, those left off the pads' middle planned last (:func:`pick_candidates`);
+- place candidates are seated on the support under the held object where ``place_seat`` is set
+  (:mod:`.release_seat`), and the releases from above (``place_down_cone_deg``) and those seated
+  on a support are taken first and searched first (:func:`place_candidates`,
+  :func:`search_order`); a mug release is threaded on the peg its handle meets as the search
+  reaches it (:func:`threaded_releases` does it for all at once).
+
+The same steps serve ``bench propose --as-stack``, which scores the candidate the stack would try
+first beside the model's own best.
 """
 
 from __future__ import annotations
