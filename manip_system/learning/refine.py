@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from manip_system.core.config import require_positive
+
 _KEYS = ("points", "offsets", "config")
 
 
@@ -52,10 +54,7 @@ class PatchConfig:
     voxel: float = 0.002
 
     def __post_init__(self) -> None:
-        for name in ("radius", "trim", "max_shift", "max_turn"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"PatchConfig.{name} must be > 0, got {v!r}")
+        require_positive(self, "radius", "trim", "max_shift", "max_turn")
         if not (np.isfinite(self.voxel) and self.voxel >= 0):
             raise ValueError(f"PatchConfig.voxel must be >= 0, got {self.voxel!r}")
         for name in ("iterations", "min_points"):
