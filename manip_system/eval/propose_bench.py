@@ -6,7 +6,10 @@ is stored with them), every proposal is compared with the nearest valid target o
 1 cm and 5 degrees of a valid target; top-10 coverage is the mean fraction of the scene's modes
 (mug rim sectors, bottle cap yaw sectors, tray quadrants, the four ways a mug's handle threads
 on the peg) reached by a
-valid proposal among the top 10.
+valid proposal among the top 10. A mug release counts as valid anywhere along the peg and swung
+about it as far as a released mug was seen to hang (``report["mug_releases"]``;
+:func:`~manip_system.eval.targets.mug_place_error`); ``top1_exact_release`` is its top-1 against the
+four exact threaded releases alone.
 
 With ``as_stack``, each stage is also scored as the full stack would use it
 (:mod:`manip_system.systems.candidate_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
@@ -50,8 +53,12 @@ def _instance(demo: Demo, name: str):
     return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items()})
 
 
-def stage_errors(task: str, stage: str, demo: Demo, X_WG: np.ndarray) -> list[targets.TargetError]:
-    """The target error of every candidate ``X_WG [K, 4, 4]`` of one held-out scene."""
+def stage_errors(task: str, stage: str, demo: Demo, X_WG: np.ndarray, *,
+                 exact_releases: bool = False) -> list[targets.TargetError]:
+    """The target error of every candidate ``X_WG [K, 4, 4]`` of one held-out scene; with
+    ``exact_releases``, a mug release is judged against the four exact threaded releases alone
+    (not slid along the peg or swung about it: :func:`~manip_system.eval.targets.mug_place_error`)."""
+    family = targets.EXACT_RELEASES if exact_releases else {}
     truth = demo.meta["truth"]
     obj_name, target_name = TASK_OBJECTS[task]
     obj, target = _instance(demo, obj_name), _instance(demo, target_name)
@@ -64,7 +71,7 @@ def stage_errors(task: str, stage: str, demo: Demo, X_WG: np.ndarray) -> list[ta
             e = (targets.mug_pick_error(obj, X_WO, X) if task == "mug_on_hanger"
                  else targets.bottle_pick_error(obj, X_WO, X))
         else:
-            e = (targets.mug_place_error(obj, target, X_WT, X_GO, X) if task == "mug_on_hanger"
+            e = (targets.mug_place_error(obj, target, X_WT, X_GO, X, **family) if task == "mug_on_hanger"
                  else targets.bottle_place_error(obj, target, X_WT, X_GO, X))
         out.append(e)
     return out
@@ -177,21 +184,24 @@ def _evaluate(
     models = load_task_models(task, checkpoints, stages=tuple(stages))
     stack = _StackView(task, num_candidates) if as_stack else None
     report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
+    if task == "mug_on_hanger" and "place" in stages:
+        report["mug_releases"] = {"slide_m": [-targets.MUG_HANG_BACK, targets.MUG_HANG_SLIDE],
+                                  "swing_deg": float(np.degrees(targets.MUG_HANG_SWING))}
     times = []
     for split in splits:
         demos = heldout_scenes(task, split, scenes, cache, progress=progress)
         res = {}
         for stage, model in models.items():
-            raw, stacked = _Scores(), _Scores()
+            raw, stacked = _Scores(task, stage), _Scores(task, stage)
             for i, demo in enumerate(demos):
                 s = demo.stage(stage)
                 t0 = time.perf_counter()
                 props = model.propose(s.scene, s.grasp, num_candidates, seed + i)
                 times.append(time.perf_counter() - t0)
-                raw.add(task, stage, demo, props.X_WG)
+                raw.add(demo, props.X_WG)
                 if stack is not None:  # the full stack proposes picks as sampled unless told to refine
                     pool = stack.proposer(model).propose(s.scene, s.grasp, stack.pool_size, seed + i)
-                    stacked.add(task, stage, demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
+                    stacked.add(demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
             res[stage] = {**raw.summary(), "scenes": len(demos)}
             if stack is not None:
                 res[stage].update({f"stack_{k}": v for k, v in stacked.summary().items()})
@@ -210,13 +220,20 @@ def _evaluate(
 
 
 class _Scores:
-    """Per-scene errors of one stage's ranked candidates, summed up as the report's entries."""
+    """Per-scene errors of one stage's ranked candidates, summed up as the report's entries; for the
+    mug's releases also ``top1_exact_release``, the top-1 judged against the four exact threaded
+    releases alone (the figure this bench gave before releases slid along the peg counted)."""
 
-    def __init__(self) -> None:
+    def __init__(self, task: str, stage: str) -> None:
+        self.task, self.stage = task, stage
+        self.exact = [] if (task, stage) == ("mug_on_hanger", "place") else None
         self.top1, self.cover, self.pos, self.ang = [], [], [], []
 
-    def add(self, task: str, stage: str, demo: Demo, X_WG: np.ndarray) -> None:
+    def add(self, demo: Demo, X_WG: np.ndarray) -> None:
+        task, stage = self.task, self.stage
         errs = stage_errors(task, stage, demo, X_WG)
+        if self.exact is not None:
+            self.exact.append(bool(errs) and stage_errors(task, stage, demo, X_WG[:1], exact_releases=True)[0].ok)
         if not errs:  # nothing the stack would try: a miss, with no error to add to the medians
             self.top1.append(False)
             self.cover.append(0.0)
@@ -227,13 +244,16 @@ class _Scores:
         self.cover.append(len({e.mode for e in errs if e.ok}) / num_modes(task, stage))
 
     def summary(self) -> dict[str, Any]:
-        return {
+        out = {
             "top1": float(np.mean(self.top1)),
             "top10_coverage": float(np.mean(self.cover)),
             "top1_position_error_median_m": float(np.median(self.pos)) if self.pos else None,
             "top1_angle_error_median_deg": float(np.median(self.ang)) if self.ang else None,
             "top1_per_scene": [bool(b) for b in self.top1],
         }
+        if self.exact is not None:
+            out["top1_exact_release"] = float(np.mean(self.exact))
+        return out
 
 
 #: The supervisor settings :class:`_StackView` uses (recorded in the report).

@@ -3,7 +3,8 @@
 Every mode counts: a pick proposal is judged against the whole family of valid grasps (mug: any rim
 azimuth away from the handle, approach tilted up to the demonstrator's limit, either finger order;
 bottle: the cap at any yaw), a place proposal against every valid release pose (mug: its handle
-threaded on the peg, in any of the four ways the ring allows, with the grasp it holds; bottle:
+threaded on the peg, in any of the four ways the ring allows, anywhere along the peg and swung
+about it as far as a released mug still hangs, with the grasp it holds; bottle:
 upright anywhere inside the tray at any yaw).
 Errors are (position [m], rotation [rad]) to the nearest valid target.
 """
@@ -88,31 +89,88 @@ def bottle_pick_error(bottle: Bottle, X_WO: np.ndarray, X_WG: np.ndarray, num_mo
 HOLE_FLIPS = (np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]))
 
 
+#: A threaded mug hangs wherever along the peg its hole starts and however it is swung about the
+#: peg, within limits: released with the hole up to ``MUG_HANG_BACK`` [m] short of the
+#: demonstrator's release (towards the post) or ``MUG_HANG_SLIDE`` beyond it (towards the tip, at
+#: least :data:`TIP_MARGIN` inside it), and swung up to ``MUG_HANG_SWING`` [rad] either way about
+#: the peg's axis, it slides down the tilted peg and swings to hang. Dropped in Drake (no gripper)
+#: from the four threaded releases of 8 mugs on 8 hangers (seen and unseen instances 0-3) at the
+#: corners (-0.5 and +2 cm, ±20 degrees) it hung 128 of 128 times 3 s later; swung ±30 degrees 127
+#: of 128 (one still swinging faster than the 0.3 m/s the check allows); slid 0, 1.5 and 3 cm and
+#: swung ±30 and ±60 degrees, 379 of 384 after 2.5 s (the 5 others still swinging).
+#: ``tests/eval/test_targets.py`` drops one instance from two opposite corners.
+MUG_HANG_SLIDE = 0.02
+MUG_HANG_BACK = 0.005
+MUG_HANG_SWING = np.radians(20.0)
+#: :func:`mug_place_error`'s keywords that leave the four exact releases alone.
+EXACT_RELEASES = {"slide": 0.0, "back": 0.0, "swing": 0.0}
+#: The slid hole's far edge stays this far inside the peg's tip [m].
+TIP_MARGIN = 0.01
+
+
+def mug_hang_release(mug: Mug, hanger: Hanger, X_WH: np.ndarray, mode: int = 0, slide: float = 0.0,
+                     swing: float = 0.0) -> np.ndarray:
+    """A release ``X_WO`` of ``mug`` threaded on the peg of ``hanger`` at ``X_WH``: the hole turned
+    by ``HOLE_FLIPS[mode]``, slid ``slide`` [m] beyond the demonstrator's release
+    (:meth:`Hanger.X_O_mug_hang`) along the peg and swung ``swing`` [rad] about the peg's axis."""
+    X_PH = np.eye(4)  # the hole frame in the peg frame P
+    c, s = np.cos(swing), np.sin(swing)
+    X_PH[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ HOLE_FLIPS[mode]
+    X_PH[2, 3] = hanger.hang_distance(mug) + slide
+    return X_WH @ hanger.X_OP @ X_PH @ np.linalg.inv(mug.X_OH)
+
+
 def mug_hang_releases(mug: Mug, hanger: Hanger, X_WH: np.ndarray) -> np.ndarray:
     """The four releases X_WO of ``mug`` threaded on the peg of ``hanger`` at ``X_WH``, ``[4, 4, 4]``:
     the demonstrator's (:meth:`Hanger.X_O_mug_hang`) and its turns in :data:`HOLE_FLIPS`."""
-    X_WO = X_WH @ hanger.X_O_mug_hang(mug)
-    out = []
-    for F in HOLE_FLIPS:
-        T = np.eye(4)
-        T[:3, :3] = F
-        out.append(X_WO @ mug.X_OH @ T @ np.linalg.inv(mug.X_OH))
-    return np.stack(out)
+    return np.stack([mug_hang_release(mug, hanger, X_WH, mode) for mode in range(len(HOLE_FLIPS))])
 
 
-def mug_place_error(mug: Mug, hanger: Hanger, X_WH: np.ndarray, X_GO: np.ndarray, X_WG: np.ndarray) -> TargetError:
-    """Error of a release pose against ``mug`` (held as ``X_GO``) threaded on the peg of ``hanger``;
-    the modes are the four :func:`mug_hang_releases` (0: the demonstrator's)."""
-    X_OG = np.linalg.inv(X_GO)
+def mug_hang_slides(mug: Mug, hanger: Hanger, slide: float = MUG_HANG_SLIDE,
+                    back: float = MUG_HANG_BACK) -> tuple[float, float]:
+    """The range ``(lo, hi)`` [m] of the hole centre's distance along the peg (from the peg frame's
+    origin) over which a release hangs: from ``back`` short of the demonstrator's
+    (:meth:`Hanger.hang_distance`, which keeps the body 1 cm off the post) to ``slide`` beyond it,
+    the hole's far edge :data:`TIP_MARGIN` inside the tip."""
+    s = hanger.hang_distance(mug)
+    return s - back, max(s, min(s + slide, hanger.peg_length - mug.hole_width / 2 - TIP_MARGIN))
+
+
+def mug_place_error(
+    mug: Mug, hanger: Hanger, X_WH: np.ndarray, X_GO: np.ndarray, X_WG: np.ndarray, *,
+    slide: float = MUG_HANG_SLIDE, back: float = MUG_HANG_BACK, swing: float = MUG_HANG_SWING,
+    swing_step: float = np.radians(0.25),
+) -> TargetError:
+    """Error of a release pose against ``mug`` (held as ``X_GO``) threaded on the peg of ``hanger``.
+
+    The valid releases are each of the four :func:`mug_hang_releases` (the modes; 0 the
+    demonstrator's) slid along the peg within :func:`mug_hang_slides` and swung about the peg's
+    axis by up to ``swing`` [rad] either way (searched in steps of ``swing_step``);
+    ``**EXACT_RELEASES`` (no slide, back or swing) leaves the four exact releases. The nearest is the one nearest by a combined
+    distance in which 1 cm counts as much as 5 degrees.
+    """
+    X_PG = np.linalg.solve(X_WH @ hanger.X_OP, X_WG)  # the proposal in the peg frame P
+    X_HG = np.linalg.solve(mug.X_OH, np.linalg.inv(X_GO))  # the gripper in the hole frame H
+    lo, hi = mug_hang_slides(mug, hanger, slide, back)
+    n = int(np.ceil(swing / swing_step)) if swing > 0 else 0
+    phi = np.linspace(-swing, swing, 2 * n + 1) if n else np.zeros(1)
+    c, s = np.cos(phi), np.sin(phi)
+    Rz = np.zeros((len(phi), 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
     best = None
-    for mode, X_WO in enumerate(mug_hang_releases(mug, hanger, X_WH)):
-        X_target = X_WO @ X_OG
-        dp = float(np.linalg.norm(X_WG[:3, 3] - X_target[:3, 3]))
-        e = TargetError(dp, _angle(X_target[:3, :3].T @ X_WG[:3, :3]), mode)
-        # nearest by a combined distance: 1 cm counts as much as 5 degrees
-        d = e.position / POSITION_TOLERANCE + e.angle / ANGLE_TOLERANCE
-        if best is None or d < best[0]:
-            best = (d, e)
+    for mode, F in enumerate(HOLE_FLIPS):
+        # target gripper pose in P: Tz(d) · Rz(phi) · F · X_HG, d in [lo, hi] along the peg
+        R_t = Rz @ (F @ X_HG[:3, :3])
+        rest = X_PG[:3, 3] - Rz @ (F @ X_HG[:3, 3])
+        d = np.clip(rest[:, 2], lo, hi)
+        rest[:, 2] -= d
+        dp = np.linalg.norm(rest, axis=1)
+        cos = (np.einsum("kij,ij->k", R_t, X_PG[:3, :3]) - 1.0) / 2.0
+        da = np.arccos(np.clip(cos, -1.0, 1.0))
+        score = dp / POSITION_TOLERANCE + da / ANGLE_TOLERANCE
+        k = int(np.argmin(score))
+        if best is None or score[k] < best[0]:
+            best = (float(score[k]), TargetError(float(dp[k]), float(da[k]), mode))
     return best[1]
 
 

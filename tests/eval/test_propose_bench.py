@@ -48,8 +48,9 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
     # place: the model's best bottle release is within tolerance but 3.9 degrees off; seated on the tray's
     # floor, within 1.5
     ("bottle_on_tray", True, 3.85, 1.5, 0.005),
-    # the model's best mug release misses, 1.1 cm and 6.2 degrees off; threaded on the peg, a hit
-    ("mug_on_hanger", False, 6.22, 4.0, 0.008),
+    # the model's best mug release misses, 1.0 cm and 5.7 degrees off the nearest release that hangs
+    # (1.1 cm and 6.2 degrees off the nearest of the four exact ones); threaded on the peg, a hit
+    ("mug_on_hanger", False, 5.70, 4.0, 0.008),
 ])
 def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, task: str, raw_ok: bool,
                                                                 raw_deg: float, stack_deg: float,
@@ -64,6 +65,11 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     assert pick["top1"] == 1.0 and pick["stack_top1"] == 1.0 and pick["stack_top1_position_error_median_m"] < 0.003
     assert place["top1_per_scene"] == [raw_ok] and place["stack_top1_per_scene"] == [True]
     assert place["top1_angle_error_median_deg"] == pytest.approx(raw_deg, abs=0.5)
+    if task == "mug_on_hanger":  # also judged against the exact releases alone, and the family recorded
+        assert place["top1_exact_release"] == 0.0 and place["stack_top1_exact_release"] == 1.0
+        assert report["mug_releases"] == {"slide_m": [-0.005, 0.02], "swing_deg": pytest.approx(20.0)}
+    else:
+        assert "top1_exact_release" not in place and "mug_releases" not in report
     assert place["stack_top1_angle_error_median_deg"] < stack_deg
     assert place["stack_top1_position_error_median_m"] < stack_m
     config = report["stack"]["config"]

@@ -6,9 +6,15 @@ import numpy as np
 import pytest
 
 from manip_system.eval.targets import (
+    EXACT_RELEASES,
+    MUG_HANG_BACK,
+    MUG_HANG_SLIDE,
+    MUG_HANG_SWING,
     bottle_pick_error,
     bottle_place_error,
+    mug_hang_release,
     mug_hang_releases,
+    mug_hang_slides,
     mug_pick_error,
     mug_place_error,
 )
@@ -82,8 +88,9 @@ def test_place_errors() -> None:
     X_WH, X_GO = _pose(rng), np.linalg.inv(mug.rim_grasp(2.0))
     X_target = X_WH @ hanger.X_O_mug_hang(mug) @ np.linalg.inv(X_GO)
     assert mug_place_error(mug, hanger, X_WH, X_GO, X_target).ok
+    X_WP = X_WH @ hanger.X_OP
     off = X_target.copy()
-    off[:3, 3] += (0.0, 0.015, 0.0)
+    off[:3, 3] += 0.015 * X_WP[:3, 0]  # across the peg
     assert mug_place_error(mug, hanger, X_WH, X_GO, off).position == pytest.approx(0.015)
     # the four threaded releases: each is its own mode, all keep the hole on the peg
     releases = mug_hang_releases(mug, hanger, X_WH)
@@ -94,10 +101,28 @@ def test_place_errors() -> None:
         assert e.ok and e.mode == mode and e.position < 1e-9
         assert np.linalg.norm(hole[mode] - hole[0]) < 1e-9
         assert abs(abs(axis[mode] @ axis[0]) - 1.0) < 1e-9
-    # a release a quarter turn about the hole axis is none of them
+    # slid along the peg towards its tip, or swung about it, a release still hangs: no error;
+    # towards the post, or swung past the limit, the error is what is left
+    lo, hi = mug_hang_slides(mug, hanger)
+    assert hi - lo == pytest.approx(MUG_HANG_SLIDE + MUG_HANG_BACK)
+    for mode in range(4):
+        for slide, swing in ((MUG_HANG_SLIDE, 0.0), (-MUG_HANG_BACK, MUG_HANG_SWING), (0.01, -MUG_HANG_SWING)):
+            X_WO = mug_hang_release(mug, hanger, X_WH, mode, slide, swing)
+            e = mug_place_error(mug, hanger, X_WH, X_GO, X_WO @ np.linalg.inv(X_GO))
+            assert e.mode == mode and e.position < 1e-9 and e.angle < 1e-7, (mode, slide, swing, e)
+            exact = mug_place_error(mug, hanger, X_WH, X_GO, X_WO @ np.linalg.inv(X_GO), **EXACT_RELEASES)
+            assert exact.position > 0.004 or exact.angle > MUG_HANG_SWING - 1e-6
+    toward_post = X_target.copy()
+    toward_post[:3, 3] -= 0.015 * X_WP[:3, 2]
+    assert mug_place_error(mug, hanger, X_WH, X_GO, toward_post).position == pytest.approx(0.015 - MUG_HANG_BACK)
+    past_tip = mug_hang_release(mug, hanger, X_WH, 0, MUG_HANG_SLIDE + 0.02) @ np.linalg.inv(X_GO)
+    assert mug_place_error(mug, hanger, X_WH, X_GO, past_tip).position == pytest.approx(0.02)
+    # a release a quarter turn about the hole axis (the peg's) is past the swing limit
     quarter = releases[0] @ mug.X_OH @ _rot_z4(np.pi / 2) @ np.linalg.inv(mug.X_OH)
     e = mug_place_error(mug, hanger, X_WH, X_GO, quarter @ np.linalg.inv(X_GO))
-    assert not e.ok and np.degrees(e.angle) == pytest.approx(90.0, abs=1e-6)
+    assert not e.ok and np.degrees(e.angle) == pytest.approx(90.0 - np.degrees(MUG_HANG_SWING), abs=1e-6)
+    e = mug_place_error(mug, hanger, X_WH, X_GO, quarter @ np.linalg.inv(X_GO), **EXACT_RELEASES)
+    assert np.degrees(e.angle) == pytest.approx(90.0, abs=1e-6)
 
     bottle, tray = Bottle.sample(5), Tray.sample(5)
     X_WT = _pose(rng)
@@ -112,7 +137,9 @@ def test_place_errors() -> None:
 
 
 def test_every_threaded_release_hangs_in_drake() -> None:
-    """Released from each of the four threaded poses (no gripper), the mug ends on the peg."""
+    """Released from each of the four threaded poses (no gripper), exact or at opposite corners of
+    the slides along and swings about the peg that count as valid, the mug ends on the peg 3 s later
+    (the evaluation's wait)."""
     from _worlds import table_world
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
@@ -123,18 +150,25 @@ def test_every_threaded_release_hangs_in_drake() -> None:
     mug, hanger = Mug.sample(2, "seen"), Hanger.sample(2, "seen")
     X_WH = np.eye(4)
     X_WH[0, 3] = 0.3
-    for mode, X_WO in enumerate(mug_hang_releases(mug, hanger, X_WH)):
-        builder = DiagramBuilder()
-        plant, _ = table_world(builder)
-        mug_model = mug.add_to_plant(plant, "mug")
-        hanger.add_to_plant(plant, "hanger")
-        plant.Finalize()
-        simulator = Simulator(builder.Build())
-        context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
-        plant.SetFreeBodyPose(context, plant.GetBodyByName("hanger"), RigidTransform(X_WH))
-        plant.SetFreeBodyPose(context, plant.GetBodyByName("mug"), RigidTransform(X_WO))
-        simulator.AdvanceTo(2.5)
-        query = plant.get_geometry_query_input_port().Eval(context)
-        check = mug_hangs(plant, context, query, mug_model, "hanger")
-        assert check.ok, (mode, check.reason)
-        assert plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("mug")).translation()[2] > 0.1
+    lo, hi = mug_hang_slides(mug, hanger)
+    s0 = hanger.hang_distance(mug)
+    corners = ((0.0, 0.0), (hi - s0, MUG_HANG_SWING), (lo - s0, -MUG_HANG_SWING))
+    for mode in range(4):
+        for slide, swing in corners:
+            X_WO = mug_hang_release(mug, hanger, X_WH, mode, slide, swing)
+            e = mug_place_error(mug, hanger, X_WH, np.eye(4), X_WO)
+            assert e.mode == mode and e.position < 1e-9 and e.angle < 1e-7
+            builder = DiagramBuilder()
+            plant, _ = table_world(builder)
+            mug_model = mug.add_to_plant(plant, "mug")
+            hanger.add_to_plant(plant, "hanger")
+            plant.Finalize()
+            simulator = Simulator(builder.Build())
+            context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+            plant.SetFreeBodyPose(context, plant.GetBodyByName("hanger"), RigidTransform(X_WH))
+            plant.SetFreeBodyPose(context, plant.GetBodyByName("mug"), RigidTransform(X_WO))
+            simulator.AdvanceTo(3.0)
+            query = plant.get_geometry_query_input_port().Eval(context)
+            check = mug_hangs(plant, context, query, mug_model, "hanger")
+            assert check.ok, (mode, slide, swing, check.reason)
+            assert plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("mug")).translation()[2] > 0.1
