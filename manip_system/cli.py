@@ -67,6 +67,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
             "`bench propose` only"
         )
     result = _load(BENCHMARKS[args.name][0])(**kwargs)
+    if args.name == "propose" and not args.json:
+        from manip_system.eval.propose_bench import summary_table
+
+        print(summary_table(result))
+        return 0
     _print_result(result, args.json)
     return 0
 

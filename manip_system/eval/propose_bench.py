@@ -219,6 +219,43 @@ def _evaluate(
     return report
 
 
+def summary_table(report: dict[str, Any]) -> str:
+    """A report of :func:`run` as a Markdown table, one row per split and stage (what
+    ``manip-system bench propose`` prints without ``--json``)."""
+
+    def err(r: dict, prefix: str = "") -> str:
+        dp, da = r.get(f"{prefix}top1_position_error_median_m"), r.get(f"{prefix}top1_angle_error_median_deg")
+        return "-" if dp is None or da is None else f"{100 * dp:.2f} cm, {da:.1f} deg"
+
+    rows = list(report.get("splits", {}).items())
+    stack = any("stack_top1" in r for _, stages in rows for r in stages.values())
+    exact = any("top1_exact_release" in r for _, stages in rows for r in stages.values())
+    head = ["split", "stage", "scenes", "top-1", "top-10 coverage", "median top-1 error"]
+    if stack:
+        head += ["as the stack tries it: top-1", "top-10 coverage", "median error"]
+    if exact:
+        head += ["top-1 against the exact releases" + (" (model / stack)" if stack else "")]
+    lines = [f"{report.get('task')}: {report.get('scenes_per_split')} held-out scenes a split, "
+             f"{report.get('num_candidates')} candidates a call, median propose call "
+             f"{report.get('propose_seconds', float('nan')):.2f} s", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for split, stages in rows:
+        for stage, r in stages.items():
+            cells = [split, stage, str(r.get("scenes", "")), f"{r['top1']:.2f}", f"{r['top10_coverage']:.2f}", err(r)]
+            if stack:
+                cells += [f"{r['stack_top1']:.2f}", f"{r['stack_top10_coverage']:.2f}", err(r, "stack_")] \
+                    if "stack_top1" in r else ["-"] * 3
+            if exact:
+                cells.append("-" if "top1_exact_release" not in r else f"{r['top1_exact_release']:.2f}" + (
+                    f" / {r['stack_top1_exact_release']:.2f}" if "stack_top1_exact_release" in r else ""))
+            lines.append("| " + " | ".join(cells) + " |")
+    if "mug_releases" in report:
+        m = report["mug_releases"]
+        lines += ["", f"A mug release counts slid {100 * m['slide_m'][0]:+.1f} to {100 * m['slide_m'][1]:+.1f} cm "
+                  f"along the peg and swung up to {m['swing_deg']:.0f} deg about it (eval/targets.py)."]
+    return "\n".join(lines)
+
+
 class _Scores:
     """Per-scene errors of one stage's ranked candidates, summed up as the report's entries; for the
     mug's releases also ``top1_exact_release``, the top-1 judged against the four exact threaded

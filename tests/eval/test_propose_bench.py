@@ -65,9 +65,14 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     assert pick["top1"] == 1.0 and pick["stack_top1"] == 1.0 and pick["stack_top1_position_error_median_m"] < 0.003
     assert place["top1_per_scene"] == [raw_ok] and place["stack_top1_per_scene"] == [True]
     assert place["top1_angle_error_median_deg"] == pytest.approx(raw_deg, abs=0.5)
+    table = propose_bench.summary_table(report).splitlines()
+    row = next(line for line in table if line.startswith("| default | place |"))
+    assert row.split(" | ")[3:5] == [f"{place['top1']:.2f}", f"{place['top10_coverage']:.2f}"]
+    assert row.split(" | ")[6] == "1.00"  # as the stack tries it
     if task == "mug_on_hanger":  # also judged against the exact releases alone, and the family recorded
         assert place["top1_exact_release"] == 0.0 and place["stack_top1_exact_release"] == 1.0
         assert report["mug_releases"] == {"slide_m": [-0.005, 0.02], "swing_deg": pytest.approx(20.0)}
+        assert row.endswith("| 0.00 / 1.00 |") and "slid -0.5 to +2.0 cm along the peg" in table[-1]
     else:
         assert "top1_exact_release" not in place and "mug_releases" not in report
     assert place["stack_top1_angle_error_median_deg"] < stack_deg
@@ -113,3 +118,13 @@ def test_bench_cli_stage_and_checkpoints_reach_the_report(tmp_path: Path, monkey
     assert json.loads(capsys.readouterr().out) == {"task": "bottle_on_tray"}
     assert seen == {"task": "bottle_on_tray", "scenes": 3, "progress": False, "splits": ("default",),
                     "stages": ("place",), "checkpoints": str(tmp_path), "threads": 1, "as_stack": True}
+    # without --json: a table, one row per split and stage
+    report = {"task": "bottle_on_tray", "scenes_per_split": 3, "num_candidates": 10, "propose_seconds": 1.25,
+              "splits": {"default": {"place": {"scenes": 3, "top1": 2 / 3, "top10_coverage": 0.5,
+                                               "top1_position_error_median_m": 0.004,
+                                               "top1_angle_error_median_deg": 2.5}}}}
+    monkeypatch.setattr(propose_bench, "run", lambda **kwargs: report)
+    assert main(argv[:-1]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "bottle_on_tray: 3 held-out scenes a split, 10 candidates a call, median propose call 1.25 s"
+    assert "| default | place | 3 | 0.67 | 0.50 | 0.40 cm, 2.5 deg |" in out
