@@ -3,8 +3,8 @@
 Every mode counts: a pick proposal is judged against the whole family of valid grasps (mug: any rim
 azimuth away from the handle, approach tilted up to the demonstrator's limit, either finger order;
 bottle: the cap at any yaw), a place proposal against every valid release pose (mug: its handle
-threaded on the peg, in any of the four ways the ring allows, anywhere along the peg and swung
-about it as far as a released mug still hangs, with the grasp it holds; bottle:
+threaded on the peg, in any of the four ways the ring allows, slid along the peg and swung about
+it within the limits at which released mugs were seen to hang, with the grasp it holds; bottle:
 upright anywhere inside the tray at any yaw).
 Errors are (position [m], rotation [rad]) to the nearest valid target.
 """
