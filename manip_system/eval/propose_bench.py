@@ -6,8 +6,8 @@ is stored with them), every proposal is compared with the nearest valid target o
 1 cm and 5 degrees of a valid target; top-10 coverage is the mean fraction of the scene's modes
 (mug rim sectors, bottle cap yaw sectors, tray quadrants, the four ways a mug's handle threads
 on the peg) reached by a
-valid proposal among the top 10. A mug release counts as valid anywhere along the peg and swung
-about it as far as a released mug was seen to hang (``report["mug_releases"]``;
+valid proposal among the top 10. A mug release counts as valid slid along the peg and swung about
+it within the limits at which released mugs were seen to hang (``report["mug_releases"]``;
 :func:`~manip_system.eval.targets.mug_place_error`); ``top1_exact_release`` is its top-1 against the
 four exact threaded releases alone.
 
