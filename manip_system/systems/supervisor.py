@@ -780,7 +780,7 @@ class Supervisor(LeafSystem):
         body = fitted if cfg.place_min_body_radii is not None else None
         rejections, tried, set_aside = [], False, []
         no_peg = None  # with ``place_need_peg``: the first plan meeting no peg, returned when nothing else has one
-        # releases from above first (``place_down_cone_deg``), each group in rank order
+        # releases from above first, then seated ones (search_order), each group in rank order
         order = candidate_pool.search_order(proposals)
         t0 = time.perf_counter()
         for k, i in enumerate(order):
