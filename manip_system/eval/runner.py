@@ -57,6 +57,19 @@ def _episode(job: dict) -> dict:
     return out
 
 
+def _error_summary(episodes: list[dict], key: str) -> dict[str, Any]:
+    """Median ground-truth place errors under ``key`` of the placed and the not-placed episodes."""
+    out = {}
+    for name, want in (("placed", True), ("not_placed", False)):
+        errs = [e[key] for e in episodes if e.get(key) and bool(e.get("place_success")) == want]
+        if errs:
+            out[name] = {"episodes": len(errs),
+                         "position_m_p50": float(np.median([x["position_m"] for x in errs])),
+                         "angle_deg_p50": float(np.median([x["angle_deg"] for x in errs])),
+                         "within_tolerance": sum(bool(x["within_tolerance"]) for x in errs)}
+    return out
+
+
 def summarize(episodes: list[dict]) -> dict[str, Any]:
     """Success rates with intervals, failure reasons and timing percentiles of ``episodes``."""
     n = len(episodes)
@@ -73,16 +86,9 @@ def summarize(episodes: list[dict]) -> dict[str, Any]:
                 if (k == "wall_seconds" and k in e) or k in e.get("timings", {})]
         if vals:
             timings[k] = {f"p{q}": float(np.percentile(vals, q)) for q in (50, 90, 100)}
-    place_error = {}
-    for name, want in (("placed", True), ("not_placed", False)):
-        errs = [e["place_error"] for e in episodes if e.get("place_error") and bool(e.get("place_success")) == want]
-        if errs:
-            place_error[name] = {"episodes": len(errs),
-                                 "position_m_p50": float(np.median([x["position_m"] for x in errs])),
-                                 "angle_deg_p50": float(np.median([x["angle_deg"] for x in errs])),
-                                 "within_tolerance": sum(bool(x["within_tolerance"]) for x in errs)}
+    errors = {key: _error_summary(episodes, key) for key in ("place_error", "executed_place_error")}
     return {"episodes": n, "success": table, "failure_reasons": dict(reasons.most_common()), "timings": timings,
-            "place_error": place_error}
+            **errors}
 
 
 def markdown(task: str, split: str, policy: str, summary: dict, object_file: str | None = None) -> str:
@@ -106,11 +112,14 @@ def markdown(task: str, split: str, policy: str, summary: dict, object_file: str
         "",
     ]
     lines += [f"- {count} x {reason}" for reason, count in summary["failure_reasons"].items()] or ["- none"]
-    if summary.get("place_error"):
-        lines += ["", "## Released candidate, as proposed, against the nearest valid release (ground truth)", "",
+    for key, title in (("place_error", "Released candidate, as proposed"),
+                       ("executed_place_error", "Release as executed (threaded, turned, slid, flipped)")):
+        if not summary.get(key):
+            continue
+        lines += ["", f"## {title}, against the nearest valid release (ground truth)", "",
                   "| episodes | released | median position error | median angle error | within 1 cm and 5 deg |",
                   "|---|---|---|---|---|"]
-        for name, v in summary["place_error"].items():
+        for name, v in summary[key].items():
             lines.append(f"| {name.replace('_', ' ')} | {v['episodes']} | {100 * v['position_m_p50']:.1f} cm | "
                          f"{v['angle_deg_p50']:.1f} deg | {v['within_tolerance']} |")
     lines += ["", "## Timings (wall seconds)", "", "| phase | p50 | p90 | max |", "|---|---|---|---|"]

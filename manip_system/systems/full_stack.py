@@ -334,7 +334,9 @@ def run_episode(
         time of every phase change), ``pick_check``/``place_check`` (measured values; ``pick_checks``:
         every lifted grasp's, in order), ``place_error``
         (ground truth: the released candidate, as proposed, against the nearest valid release,
-        :func:`_place_error`), ``info``.
+        :func:`_place_error`), ``executed_place_error`` (the same for the release as executed: threaded,
+        turned, slid and flipped as planned; it tells a release that missed its target from one that
+        reached it and still did not hold), ``info``.
     """
     if full_stack.extras.get("episode_run"):
         raise ValueError("this full stack already ran an episode; build a new one")
@@ -387,6 +389,7 @@ def run_episode(
         "pick_checks": [{"reason": c.reason, **c.values} for c in judge.checks],
         "place_check": None if place_check is None else {"reason": place_check.reason, **place_check.values},
         "place_error": _place_error(stack, X_GO_place, _released_candidate(status)),
+        "executed_place_error": _place_error(stack, X_GO_place, status.info.get("place_X_WG")),
         "info": _jsonable({**status.info, "grasp_attempts": status.attempt,
                            "proposer_calls": stack.proposer.num_calls}),
     }

@@ -49,6 +49,25 @@ def test_summary_splits_place_errors_by_outcome() -> None:
     assert s["not_placed"]["episodes"] == 1 and s["not_placed"]["position_m_p50"] == pytest.approx(0.05)
     md = runner.markdown("mug_on_hanger", "default", "learned", runner.summarize(eps))
     assert "| placed | 3 | 1.2 cm | 4.0 deg | 1 |" in md and "| not placed | 1 | 5.0 cm | 20.0 deg | 0 |" in md
+    assert "as executed" not in md  # no executed releases given
+
+
+def test_summary_keeps_executed_release_errors_apart() -> None:
+    def ep(placed: bool, proposed: float, executed: float) -> dict:
+        def err(pos: float) -> dict:
+            return {"position_m": pos, "angle_deg": 2.0, "mode": 0, "within_tolerance": pos <= 0.01}
+        return {"success": placed, "pick_success": True, "place_success": placed, "reason": "r", "timings": {},
+                "place_error": err(proposed), "executed_place_error": err(executed)}
+    eps = [ep(True, 0.03, 0.002), ep(True, 0.05, 0.004), ep(False, 0.04, 0.006)]
+    s = runner.summarize(eps)
+    assert s["place_error"]["placed"]["position_m_p50"] == pytest.approx(0.04)
+    assert s["executed_place_error"]["placed"] == {"episodes": 2, "position_m_p50": pytest.approx(0.003),
+                                                   "angle_deg_p50": pytest.approx(2.0), "within_tolerance": 2}
+    assert s["executed_place_error"]["not_placed"]["within_tolerance"] == 1
+    md = runner.markdown("mug_on_hanger", "default", "learned", s)
+    proposed, executed = md.split("## Release as executed")
+    assert "| placed | 2 | 4.0 cm | 2.0 deg | 0 |" in proposed
+    assert "| placed | 2 | 0.3 cm | 2.0 deg | 2 |" in executed and "| not placed | 1 | 0.6 cm | 2.0 deg | 1 |" in executed
 
 
 def test_evaluate_resumes_without_rerunning(tmp_path: Path, monkeypatch) -> None:

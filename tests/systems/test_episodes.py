@@ -65,6 +65,8 @@ def test_ground_truth_proposals_complete_the_episode(task, seed, hint):
     # The stub released where the ground truth says (for the object as held when it moved there).
     err = out["place_error"]
     assert err["position_m"] < 0.005 and err["angle_deg"] < 2.0 and err["within_tolerance"], err
+    executed = out["executed_place_error"]  # as threaded, slid or turned by the supervisor
+    assert executed["within_tolerance"] and executed["position_m"] < 0.01, executed
     # Measured grasp width: closed on the object, neither on nothing nor still open.
     (width,) = out["info"]["grasp_widths"]
     assert 0.003 < width < 0.06, width

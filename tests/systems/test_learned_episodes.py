@@ -28,6 +28,7 @@ FIELDS = {
     "pick_check",
     "place_check",
     "place_error",
+    "executed_place_error",
 }
 
 
