@@ -76,12 +76,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-_REFINE_HELP = ("refine the pick proposals on the demonstrations' scene patches (pick checkpoints holding them): "
-                "ranked by fit (the default), or alternately with the sampler's own")
+_REFINE_HELP = ("pick proposals refined on the demonstrations' scene patches (pick checkpoints holding them): "
+                "ranked by fit ('ranked', what the bare flag means), alternately with the sampler's own "
+                "('alternate'), or the sampler's alone ('off'); without the flag, the task's default "
+                "(mug_on_hanger: off, bottle_on_tray: off)")
 
 
 def _check_refine(args: argparse.Namespace) -> None:
-    if args.scripted and args.refine_picks:
+    if args.scripted and args.refine_picks is not None:
         raise CliError("--refine-picks needs the learned policy (drop --scripted)")
 
 
@@ -215,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--split", choices=SPLITS, default="default", help="scene distribution")
     run.add_argument("--scripted", action="store_true", help="ground-truth scripted grasp and place")
     run.add_argument("--checkpoints", metavar="DIR", help="folder of {task}_{pick,place}.pt (default: models/checkpoints)")
-    run.add_argument("--refine-picks", nargs="?", const="ranked", choices=("ranked", "alternate"), help=_REFINE_HELP)
+    run.add_argument("--refine-picks", nargs="?", const="ranked", choices=("ranked", "alternate", "off"), help=_REFINE_HELP)
     run.add_argument("--meshcat", action="store_true", help="show the episode in Meshcat (localhost)")
     run.add_argument("--record", metavar="FILE.html", help="write a standalone Meshcat recording")
     run.add_argument("--object-file", metavar="PATH",
@@ -274,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, metavar="DIR", help="results.json, results.md (resumes)")
     ev.add_argument("--scripted", action="store_true", help="evaluate the ground-truth scripted policy")
     ev.add_argument("--checkpoints", metavar="DIR", help="learned policy checkpoints (default: shipped)")
-    ev.add_argument("--refine-picks", nargs="?", const="ranked", choices=("ranked", "alternate"), help=_REFINE_HELP)
+    ev.add_argument("--refine-picks", nargs="?", const="ranked", choices=("ranked", "alternate", "off"), help=_REFINE_HELP)
     ev.add_argument("--object-file", metavar="PATH",
                     help="SDF/URDF/OBJ model that replaces the task's mug or bottle (learned policy only)")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")

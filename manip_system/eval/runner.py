@@ -47,7 +47,7 @@ def _episode(job: dict) -> dict:
             from manip_system.systems.full_stack import run_learned_episode
 
             out = run_learned_episode(job["task"], job["seed"], split=job["split"], checkpoints=job["checkpoints"],
-                                      object_file=job.get("object_file"), refine_picks=job.get("refine_picks", False))
+                                      object_file=job.get("object_file"), refine_picks=job.get("refine_picks"))
     except Exception as e:  # one broken episode must not end the evaluation
         out = {"success": False, "pick_success": False, "place_success": False, "outcome": "ERROR",
                "reason": f"{type(e).__name__}: {e}", "timings": {}}
@@ -139,7 +139,7 @@ def evaluate(
     scripted: bool = False,
     checkpoints: str | None = None,
     object_file: str | Path | None = None,
-    refine_picks: bool | str = False,
+    refine_picks: bool | str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``task`` on ``split`` (scene seeds ``seed .. seed+episodes-1``).
@@ -150,7 +150,7 @@ def evaluate(
         object_file: a model file (SDF/URDF/OBJ/...) that replaces the task's object in every
             episode (``sample_task_scenario``); checked before any episode runs.
         refine_picks: refine the pick proposals on the demonstrations' scene patches
-            (``run_learned_episode``).
+            (``run_learned_episode``; None: the task's default).
 
     Returns:
         The ``results.json`` content.

@@ -503,6 +503,11 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+#: The pick refinement each task's full stack uses unless told otherwise (the README's "Measured"
+#: gives each split with and without it).
+DEFAULT_REFINE_PICKS = {"mug_on_hanger": "off", "bottle_on_tray": "off"}
+
+
 def run_learned_episode(
     task: str,
     seed: int = 0,
@@ -514,7 +519,7 @@ def run_learned_episode(
     num_candidates: int = 10,
     threads: int = 1,
     object_file: str | Path | None = None,
-    refine_picks: bool | str = False,
+    refine_picks: bool | str | None = None,
 ) -> dict[str, Any]:
     """One complete episode with the shipped (or given) pick and place checkpoints.
 
@@ -530,10 +535,9 @@ def run_learned_episode(
             (``sample_task_scenario``); the result's ``object_file`` names it (None: the task's own).
         refine_picks: refine the pick proposals on the demonstrations' scene patches
             (:mod:`manip_system.learning.refine`) when the pick checkpoint holds them: True or
-            ``"ranked"``, or ``"alternate"`` (refined and sampled candidates alternately; see
-            :class:`~manip_system.learning.pose_model.PoseModel`). Off by default here: refined
-            candidates alone placed fewer mugs (the README's "Measured"), and the evaluation's
-            figures were measured without it (the result's ``refine_picks`` says which).
+            ``"ranked"``, ``"alternate"`` (refined and sampled candidates alternately; see
+            :class:`~manip_system.learning.pose_model.PoseModel`) or False / ``"off"``; None: the
+            task's :data:`DEFAULT_REFINE_PICKS` (the result's ``refine_picks`` says which ran).
 
     Raises:
         FileNotFoundError: a checkpoint or ``object_file`` is missing (the message names it).
@@ -549,6 +553,8 @@ def run_learned_episode(
 
     torch.set_num_threads(threads)
     models = load_task_models(task, checkpoints)
+    if refine_picks is None:
+        refine_picks = DEFAULT_REFINE_PICKS.get(task, "off")
     models["pick"] = models["pick"].with_refinement(refine_picks if refine_picks else False)
     t0 = time.perf_counter()
     stack = build_full_stack(

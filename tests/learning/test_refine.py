@@ -211,5 +211,8 @@ def test_refine_picks_needs_the_learned_policy(capsys) -> None:
     assert main(["run", "--task", "mug_on_hanger", "--scripted", "--refine-picks"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--refine-picks needs the learned policy" in err[0]
+    assert main(["run", "--task", "mug_on_hanger", "--scripted", "--refine-picks", "off"]) == 2
+    assert "--refine-picks needs the learned policy" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse: an unknown mode
         main(["eval", "--task", "mug_on_hanger", "--out", "x", "--refine-picks", "sometimes"])
+

@@ -189,3 +189,12 @@ def test_only_the_mug_reaches_its_pre_place_along_the_placing_motion():
     """The mug's handle meets the peg's tip when it comes to the pre-place from the side."""
     assert default_planner_config("mug_on_hanger").place_lead_in == pytest.approx(0.05)
     assert default_planner_config("bottle_on_tray").place_lead_in == 0.0
+
+
+def test_cli_help_names_each_tasks_default_pick_refinement() -> None:
+    from manip_system.cli import _REFINE_HELP
+    from manip_system.systems.full_stack import DEFAULT_REFINE_PICKS
+
+    assert set(DEFAULT_REFINE_PICKS) == {"mug_on_hanger", "bottle_on_tray"}
+    for task, mode in DEFAULT_REFINE_PICKS.items():
+        assert f"{task}: {mode}" in _REFINE_HELP, (task, mode)

@@ -12,7 +12,7 @@ import json
 import pytest
 
 from manip_system.systems import TIMING_KEYS
-from manip_system.systems.full_stack import run_learned_episode
+from manip_system.systems.full_stack import DEFAULT_REFINE_PICKS, run_learned_episode
 
 #: Documented fields of the outcome JSON (``manip-system run --json``).
 FIELDS = {
@@ -39,6 +39,7 @@ def test_learned_episode_succeeds_with_the_shipped_checkpoints(task: str, seed: 
     assert json.loads(json.dumps(out)) == out
     assert FIELDS <= set(out), sorted(FIELDS - set(out))
     assert (out["task"], out["seed"], out["split"]) == (task, seed, "default")
+    assert out["refine_picks"] == DEFAULT_REFINE_PICKS[task]  # the task's own pick refinement
     assert out["outcome"] == "success", out["reason"]
     assert out["pick_success"] and out["place_success"]
     assert out["pick_check"]["lift_m"] > 0.08 and out["pick_check"]["held_s"] >= 1.0
