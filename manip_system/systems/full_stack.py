@@ -503,9 +503,11 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-#: The pick refinement each task's full stack uses unless told otherwise (the README's "Measured"
-#: gives each split with and without it).
-DEFAULT_REFINE_PICKS = {"mug_on_hanger": "off", "bottle_on_tray": "off"}
+#: The pick refinement each task's full stack uses unless told otherwise. The mug alternates refined
+#: and sampled grasps: over its five splits it placed 235 of 250 that way against 232 with the
+#: sampled ones alone (44 against 42 of 50 on all combined; the README's "Measured"); the bottle's
+#: all combined placed 43 of 50 either way.
+DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}
 
 
 def run_learned_episode(
