@@ -20,9 +20,9 @@ from manip_system.systems.supervisor import (
     Outcome,
     Phase,
     Supervisor,
-    SupervisorConfig,
     SupervisorState,
 )
+from manip_system.systems.supervisor_config import SupervisorConfig
 
 __all__ = [
     "FullStack", "Observation", "ObservationRequest", "Observer", "Outcome", "Phase", "PoseProposer",

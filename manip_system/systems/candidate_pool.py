@@ -31,7 +31,7 @@ from manip_system.systems.release_turns import peg_axis, refine_axis
 
 if TYPE_CHECKING:  # the supervisor imports this module
     from manip_system.planning.planner import Planner
-    from manip_system.systems.supervisor import SupervisorConfig
+    from manip_system.systems.supervisor_config import SupervisorConfig
 
 
 def floor_clear(X_WG: np.ndarray, grasp_xyz_G: np.ndarray, floor_z: float | None, margin: float) -> np.ndarray:

@@ -46,9 +46,9 @@ from manip_system.systems.supervisor import (
     Outcome,
     Phase,
     Supervisor,
-    SupervisorConfig,
     SupervisorState,
 )
+from manip_system.systems.supervisor_config import SupervisorConfig
 
 #: The shipped pick and place checkpoints, ``{task}_{stage}.pt``.
 CHECKPOINTS = SHIPPED_CHECKPOINTS
