@@ -506,7 +506,7 @@ def _jsonable(x: Any) -> Any:
 #: The pick refinement each task's full stack uses unless told otherwise. The mug alternates refined
 #: and sampled grasps: over its five splits it placed 235 of 250 that way against 232 with the
 #: sampled ones alone (44 against 42 of 50 on all combined; the README's "Measured"); the bottle's
-#: all combined placed 43 of 50 either way.
+#: all combined placed 44 of 50 either way, failing in the same six episodes.
 DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}
 
 
