@@ -53,6 +53,8 @@ def _episode(job: dict) -> dict:
                "reason": f"{type(e).__name__}: {e}", "timings": {}}
     out["seed"], out["split"], out["task"] = job["seed"], job["split"], job["task"]
     out["object_file"] = job.get("object_file")
+    if not job["scripted"]:
+        out["refine_picks_requested"] = job.get("refine_picks")
     out["wall_seconds"] = time.perf_counter() - t0
     return out
 
@@ -150,7 +152,8 @@ def evaluate(
         object_file: a model file (SDF/URDF/OBJ/...) that replaces the task's object in every
             episode (``sample_task_scenario``); checked before any episode runs.
         refine_picks: refine the pick proposals on the demonstrations' scene patches
-            (``run_learned_episode``; None: the task's default).
+            (``run_learned_episode``; None: the task's default). Each episode records the mode it
+            asked for (``refine_picks_requested``), and resuming a folder with another is refused.
 
     Returns:
         The ``results.json`` content.
@@ -159,7 +162,7 @@ def evaluate(
         FileNotFoundError: ``object_file`` does not exist.
         ValueError: bad arguments; ``object_file`` unreadable, or given with ``scripted`` (the
             scripted policy grasps the procedural mug's rim and bottle's cap); ``out_dir`` holds
-            episodes of another object file.
+            episodes of another object file or pick refinement.
     """
     from tqdm import tqdm
 
@@ -176,6 +179,11 @@ def evaluate(
         from manip_system.sim.tasks import check_object_file
 
         object_file = str(check_object_file(object_file))
+    requested = None
+    if not scripted:
+        from manip_system.systems.full_stack import pick_refinement
+
+        requested = pick_refinement(task, refine_picks)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
@@ -187,10 +195,14 @@ def evaluate(
                 if e.get("object_file") != object_file:
                     raise ValueError(f"{log} holds episodes with object file {e.get('object_file')!r}, "
                                      f"not {object_file!r}: use another --out folder")
+                had = e.get("refine_picks_requested", e.get("refine_picks"))
+                if requested is not None and had is not None and had != requested:
+                    raise ValueError(f"{log} holds episodes whose picks were refined {had!r}, not {requested!r}: "
+                                     f"use another --out folder, or --refine-picks {had}")
                 done[e["seed"]] = e
     seeds = [seed + i for i in range(episodes)]
     jobs = [{"task": task, "split": split, "seed": s, "scripted": scripted, "checkpoints": checkpoints,
-             "object_file": object_file, "refine_picks": refine_picks} for s in seeds if s not in done]
+             "object_file": object_file, "refine_picks": requested} for s in seeds if s not in done]
     bar = tqdm(total=episodes, initial=episodes - len(jobs), desc=f"eval {task}/{split}", unit="ep",
                disable=not progress)
     with log.open("a") as f:

@@ -510,6 +510,24 @@ def _jsonable(x: Any) -> Any:
 DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}
 
 
+def pick_refinement(task: str, refine_picks: bool | str | None) -> str:
+    """The pick refinement mode (``"off"``, ``"ranked"`` or ``"alternate"``) that ``refine_picks``
+    asks for on ``task``: None is the task's :data:`DEFAULT_REFINE_PICKS`, True ``"ranked"``,
+    False ``"off"``.
+
+    Raises:
+        ValueError: an unknown mode.
+    """
+    from manip_system.learning.pose_model import REFINE_MODES
+
+    if refine_picks is None:
+        return DEFAULT_REFINE_PICKS.get(task, "off")
+    mode = ("ranked" if refine_picks else "off") if isinstance(refine_picks, bool) else refine_picks
+    if mode not in REFINE_MODES:
+        raise ValueError(f"refine_picks must be None, True, False or one of {REFINE_MODES}, got {refine_picks!r}")
+    return mode
+
+
 def run_learned_episode(
     task: str,
     seed: int = 0,
@@ -555,9 +573,7 @@ def run_learned_episode(
 
     torch.set_num_threads(threads)
     models = load_task_models(task, checkpoints)
-    if refine_picks is None:
-        refine_picks = DEFAULT_REFINE_PICKS.get(task, "off")
-    models["pick"] = models["pick"].with_refinement(refine_picks if refine_picks else False)
+    models["pick"] = models["pick"].with_refinement(pick_refinement(task, refine_picks))
     t0 = time.perf_counter()
     stack = build_full_stack(
         sample_task_scenario(task, seed, split, object_file=object_file),

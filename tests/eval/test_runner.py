@@ -88,3 +88,30 @@ def test_evaluate_resumes_without_rerunning(tmp_path: Path, monkeypatch) -> None
     assert json.loads((tmp_path / "results.json").read_text())["summary"]["episodes"] == 5
     with pytest.raises(ValueError, match="split"):
         runner.evaluate("bottle_on_tray", "nope", 1, tmp_path)
+
+
+def test_resuming_with_another_pick_refinement_is_refused(tmp_path: Path, monkeypatch) -> None:
+    jobs = []
+
+    def fake(job):
+        jobs.append(job)
+        return {"seed": job["seed"], "split": job["split"], "task": job["task"], "success": True,
+                "pick_success": True, "place_success": True, "reason": "r", "timings": {"total": 1.0},
+                "refine_picks": job["refine_picks"], "refine_picks_requested": job["refine_picks"]}
+
+    monkeypatch.setattr(runner, "_episode", fake)
+    runner.evaluate("mug_on_hanger", "default", 2, tmp_path / "a", progress=False)
+    assert [j["refine_picks"] for j in jobs] == ["alternate", "alternate"]  # the mug's default, resolved
+    runner.evaluate("mug_on_hanger", "default", 3, tmp_path / "a", refine_picks="alternate", progress=False)
+    assert len(jobs) == 3  # the same mode resumes
+    with pytest.raises(ValueError, match="refined 'alternate', not 'off'"):
+        runner.evaluate("mug_on_hanger", "default", 4, tmp_path / "a", refine_picks=False, progress=False)
+    assert len(jobs) == 3
+    # A folder written before episodes recorded the request: the mode that ran decides.
+    old = tmp_path / "b"
+    old.mkdir()
+    (old / "episodes.jsonl").write_text(json.dumps({"seed": 0, "success": True, "refine_picks": "off"}) + "\n")
+    with pytest.raises(ValueError, match="--refine-picks off"):
+        runner.evaluate("mug_on_hanger", "default", 2, old, progress=False)
+    runner.evaluate("bottle_on_tray", "default", 1, tmp_path / "c", refine_picks=True, progress=False)
+    assert jobs[-1]["refine_picks"] == "ranked"
