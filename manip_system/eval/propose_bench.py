@@ -15,8 +15,10 @@ With ``as_stack``, each stage is also scored as the full stack would use it
 (:mod:`manip_system.systems.candidate_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
 the stack asks for ``proposal_pool`` candidates, seats bottle releases on the support the clouds
 show, skips candidates whose grasp cloud reaches below the table, tries mug releases from above
-first and threads each on the peg its handle meets; pick candidates (as sampled: the stack's
-default, without ``--refine-picks``) are centred on the pads and backed off as the planner does,
+first and threads each on the peg its handle meets; pick candidates (refined as the task's full
+stack refines them by default, :data:`~manip_system.systems.full_stack.DEFAULT_REFINE_PICKS`: the
+mug's alternate refined and sampled ones, the bottle's as sampled) are centred on the pads and
+backed off as the planner does,
 those still off the pads' middle last. ``stack_top1`` scores the
 candidate it would try first. The planner's reachability and collision checks (which skip
 candidates) and the held object's points from the pick (the threading here finds the peg with
@@ -199,7 +201,7 @@ def _evaluate(
                 props = model.propose(s.scene, s.grasp, num_candidates, seed + i)
                 times.append(time.perf_counter() - t0)
                 raw.add(demo, props.X_WG)
-                if stack is not None:  # the full stack proposes picks as sampled unless told to refine
+                if stack is not None:  # as the task's full stack proposes by default
                     pool = stack.proposer(model).propose(s.scene, s.grasp, stack.pool_size, seed + i)
                     stacked.add(demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
             res[stage] = {**raw.summary(), "scenes": len(demos)}
@@ -209,7 +211,7 @@ def _evaluate(
     report["propose_seconds"] = float(np.median(times)) if times else float("nan")
     report["num_candidates"] = num_candidates
     if stack is not None:
-        report["stack"] = {"proposal_pool": stack.pool_size, "floor_z": stack.floor_z, "pick_refinement": "off",
+        report["stack"] = {"proposal_pool": stack.pool_size, "floor_z": stack.floor_z, "pick_refinement": stack.pick_refinement,
                            "config": {k: v for k, v in dataclasses.asdict(stack.config).items()
                                       if k in _STACK_FIELDS}}
     report["checkpoints"] = {s: m.info for s, m in models.items()}
@@ -304,18 +306,18 @@ class _StackView:
     centring uses the planner of a station of ``task``, built on first use)."""
 
     def __init__(self, task: str, num_candidates: int) -> None:
-        from manip_system.systems.full_stack import default_supervisor_config
+        from manip_system.systems.full_stack import default_supervisor_config, pick_refinement
 
         self.task = task
+        self.pick_refinement = pick_refinement(task, None)
         self.config = dataclasses.replace(default_supervisor_config(task), num_candidates=num_candidates)
         self.pool_size = max(num_candidates, self.config.proposal_pool)
         self.floor_z = TableSpec().top_z
         self._planner = None
 
-    @staticmethod
-    def proposer(model):
-        """``model`` as the full stack proposes with it by default: pick proposals as sampled."""
-        return model.with_refinement(False) if model.stage == "pick" else model
+    def proposer(self, model):
+        """``model`` as the task's full stack proposes with it by default (its pick refinement)."""
+        return model.with_refinement(self.pick_refinement) if model.stage == "pick" else model
 
     def planner(self):
         if self._planner is None:

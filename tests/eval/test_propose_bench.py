@@ -79,7 +79,7 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     assert place["stack_top1_position_error_median_m"] < stack_m
     config = report["stack"]["config"]
     assert report["stack"]["proposal_pool"] == 30 and report["stack"]["floor_z"] == 0.0
-    assert report["stack"]["pick_refinement"] == "off"
+    assert report["stack"]["pick_refinement"] == {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}[task]
     assert config["place_seat"] is (task == "bottle_on_tray") and config["place_thread_hole"] is (task != "bottle_on_tray")
 
 
