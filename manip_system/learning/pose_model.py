@@ -38,6 +38,18 @@ from manip_system.learning.train import config_from_dict, load_patches, score_mo
 REFINE_MODES = ("ranked", "alternate", "off")
 
 
+def refine_mode(refine: bool | str) -> str:
+    """The :data:`REFINE_MODES` entry ``refine`` names (True: ``"ranked"``, False: ``"off"``).
+
+    Raises:
+        ValueError: anything else.
+    """
+    mode = ("ranked" if refine else "off") if isinstance(refine, bool) else refine
+    if mode not in REFINE_MODES:
+        raise ValueError(f"refine must be True, False or one of {REFINE_MODES}, got {refine!r}")
+    return mode
+
+
 def _check_cloud(cloud: object, name: str, frame: str) -> core_types.PointCloud:
     if not isinstance(cloud, core_types.PointCloud):
         raise ValueError(
@@ -110,10 +122,7 @@ class PoseModel:
         if patches is not None and not isinstance(patches, DemoPatches):
             raise ValueError(f"patches must be DemoPatches or None, got {type(patches).__name__}")
         self.patches = patches
-        mode = {True: "ranked", False: "off"}.get(refine, refine) if isinstance(refine, bool) else refine
-        if mode not in REFINE_MODES:
-            raise ValueError(f"refine must be True, False or one of {REFINE_MODES}, got {refine!r}")
-        self.refine = mode
+        self.refine = refine_mode(refine)
         self.info = dict(info or {})
 
     @classmethod

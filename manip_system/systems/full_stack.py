@@ -518,14 +518,9 @@ def pick_refinement(task: str, refine_picks: bool | str | None) -> str:
     Raises:
         ValueError: an unknown mode.
     """
-    from manip_system.learning.pose_model import REFINE_MODES
+    from manip_system.learning.pose_model import refine_mode
 
-    if refine_picks is None:
-        return DEFAULT_REFINE_PICKS.get(task, "off")
-    mode = ("ranked" if refine_picks else "off") if isinstance(refine_picks, bool) else refine_picks
-    if mode not in REFINE_MODES:
-        raise ValueError(f"refine_picks must be None, True, False or one of {REFINE_MODES}, got {refine_picks!r}")
-    return mode
+    return DEFAULT_REFINE_PICKS.get(task, "off") if refine_picks is None else refine_mode(refine_picks)
 
 
 def run_learned_episode(
