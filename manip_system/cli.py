@@ -179,7 +179,9 @@ def cmd_patches(args: argparse.Namespace) -> int:
         raise CliError(f"--checkpoint {args.checkpoint} is not a file")
     attach = _load("manip_system.learning.train:attach_patches")
     n = attach(args.checkpoint, _demos(args.demos, None), other_demos=args.other_demos)
-    print(f"{args.checkpoint}: {n} demonstration scene patches stored")
+    what = "arrangements (held object and fixture)" if _load("manip_system.learning.checkpoint:load_checkpoint")(
+        args.checkpoint).stage == "place" else "scene patches"
+    print(f"{args.checkpoint}: {n} demonstration {what} stored")
     return 0
 
 
@@ -258,10 +260,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     pat = sub.add_parser(
         "patches",
-        help="store the demonstrations' local scene patches in a pick checkpoint, to refine and rank "
-             "its proposals on (train does it)",
+        help="store the demonstrations' geometry in a checkpoint, to refine and rank its proposals on "
+             "(train does it): a pick model's local scene patches, a place model's arrangements of held "
+             "object and fixture",
     )
-    pat.add_argument("--checkpoint", required=True, metavar="CKPT", help="pick checkpoint to update")
+    pat.add_argument("--checkpoint", required=True, metavar="CKPT", help="pick or place checkpoint to update")
     pat.add_argument("--demos", required=True, metavar="DIR", help="demonstrations of its task")
     pat.add_argument("--other-demos", action="store_true",
                      help="allow demonstrations other than the ones it was trained on (their fingerprint is stored)")

@@ -212,6 +212,7 @@ def _evaluate(
     report["num_candidates"] = num_candidates
     if stack is not None:
         report["stack"] = {"proposal_pool": stack.pool_size, "floor_z": stack.floor_z, "pick_refinement": stack.pick_refinement,
+                           "place_refinement": stack.place_refinement,
                            "config": {k: v for k, v in dataclasses.asdict(stack.config).items()
                                       if k in _STACK_FIELDS}}
     report["checkpoints"] = {s: m.info for s, m in models.items()}
@@ -306,18 +307,19 @@ class _StackView:
     centring uses the planner of a station of ``task``, built on first use)."""
 
     def __init__(self, task: str, num_candidates: int) -> None:
-        from manip_system.systems.full_stack import default_supervisor_config, pick_refinement
+        from manip_system.systems.full_stack import default_supervisor_config, pick_refinement, place_refinement
 
         self.task = task
         self.pick_refinement = pick_refinement(task, None)
+        self.place_refinement = place_refinement(task)
         self.config = dataclasses.replace(default_supervisor_config(task), num_candidates=num_candidates)
         self.pool_size = max(num_candidates, self.config.proposal_pool)
         self.floor_z = TableSpec().top_z
         self._planner = None
 
     def proposer(self, model):
-        """``model`` as the task's full stack proposes with it by default (its pick refinement)."""
-        return model.with_refinement(self.pick_refinement) if model.stage == "pick" else model
+        """``model`` as the task's full stack proposes with it by default (its refinement)."""
+        return model.with_refinement(self.pick_refinement if model.stage == "pick" else self.place_refinement)
 
     def planner(self):
         if self._planner is None:

@@ -207,7 +207,8 @@ def denoising_paths(
     X, scores, info = sample_poses(
         m, _torch_cloud(scene, m, "scene", "W"), _torch_cloud(grasp, m, "grasp", "G"), int(num_samples),
         model.sampler, model.kernel, int(seed), trajectory=path, templates=model.templates)
-    props = _refined(model, core_types.PoseProposals(X_WG=X, scores=scores, stage=model.stage, info=info), scene.xyz)
+    props = _refined(model, core_types.PoseProposals(X_WG=X, scores=scores, stage=model.stage, info=info),
+                     scene.xyz, grasp.xyz)
     return Denoising(props, torch.stack(path).numpy(), np.asarray(props.info["index"]))
 
 
@@ -241,15 +242,16 @@ def propose_moved(
     )
     info.update(index=idx.tolist())
     props = core_types.PoseProposals(X_WG=X[idx].numpy(), scores=scores.numpy(), stage=model.stage, info=info)
-    return _refined(model, props, moved.xyz.double().numpy())
+    return _refined(model, props, moved.xyz.double().numpy(), g.xyz.double().numpy())
 
 
-def _refined(model: PoseModel, proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray) -> core_types.PoseProposals:
+def _refined(model: PoseModel, proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
+             grasp_xyz_G: np.ndarray) -> core_types.PoseProposals:
     """``proposals`` refined as ``model.propose`` refines them (a model with patches, refining)."""
     if model.patches is None or model.refine == "off":
         return proposals
     return refined_proposals(proposals, np.asarray(scene_xyz_W, dtype=np.float64), model.patches,
-                             alternate=model.refine == "alternate")
+                             alternate=model.refine == "alternate", grasp_xyz_G=grasp_xyz_G)
 
 
 def rigid_motion(angle_deg: float, axis: tuple[float, float, float], translation: tuple[float, float, float]) -> np.ndarray:

@@ -11,8 +11,10 @@ API (fixed, issue 6)::
 gripper frame G (:mod:`manip_system.core.frames`). The sampler is :data:`~manip_system.learning.
 sampler.FAST` unless another :class:`~manip_system.learning.sampler.SamplerConfig` is given (for
 example :data:`~manip_system.learning.sampler.FULL`). A model whose checkpoint holds the
-demonstrations' scene patches (pick models, :mod:`manip_system.learning.refine`) then refines the
-sampled candidates on them and ranks them by the fit (``scores`` = minus the fit's residual).
+demonstrations' geometry (pick models their scene patches, :mod:`manip_system.learning.refine`;
+place models their arrangements of held object and fixture, :mod:`manip_system.learning.arrangements`)
+then refines the sampled candidates on it and ranks them by the fit (``scores`` = minus the fit's
+residual).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import torch
 
 from manip_system.core import types as core_types
 from manip_system.core.paths import SHIPPED_CHECKPOINTS
+from manip_system.learning.arrangements import DemoArrangements, refine_releases
 from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import STAGES
 from manip_system.learning.diffusion import KernelConfig
@@ -85,8 +88,10 @@ class PoseModel:
         info: JSON-ready facts about the model (checkpoint path, step, fingerprint, ...).
         templates: demonstration templates (:mod:`~manip_system.learning.templates`) for the
             ranking's template-energy bonus, or None (ranking without it).
-        patches: the demonstrations' local scene patches (:mod:`~manip_system.learning.refine`):
-            the sampled candidates are then refined on them and ranked by how well they fit; None
+        patches: the demonstrations' geometry: for a pick model their local scene patches
+            (:mod:`~manip_system.learning.refine`), for a place model their arrangements of held
+            object and fixture (:mod:`~manip_system.learning.arrangements`): the sampled
+            candidates are then refined on them and ranked by how well they fit; None
             (the default), or ``refine=False``: the sampler's candidates and ranking as they are.
         refine: how ``patches`` are used when there are any: ``"ranked"`` (or True, the default)
             the refined candidates ranked by fit; ``"alternate"`` refined ones (by fit) and the
@@ -104,7 +109,7 @@ class PoseModel:
         sampler: SamplerConfig = FAST,
         info: dict | None = None,
         templates: DemoTemplates | None = None,
-        patches: DemoPatches | None = None,
+        patches: DemoPatches | DemoArrangements | None = None,
         refine: bool | str = True,
     ) -> None:
         if stage not in STAGES:
@@ -119,8 +124,8 @@ class PoseModel:
         if templates is not None and not isinstance(templates, DemoTemplates):
             raise ValueError(f"templates must be DemoTemplates or None, got {type(templates).__name__}")
         self.templates = templates
-        if patches is not None and not isinstance(patches, DemoPatches):
-            raise ValueError(f"patches must be DemoPatches or None, got {type(patches).__name__}")
+        if patches is not None and not isinstance(patches, (DemoPatches, DemoArrangements)):
+            raise ValueError(f"patches must be DemoPatches, DemoArrangements or None, got {type(patches).__name__}")
         self.patches = patches
         self.refine = refine_mode(refine)
         self.info = dict(info or {})
@@ -241,16 +246,25 @@ class PoseModel:
         out = core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
         if self.patches is None or self.refine == "off":
             return out
-        return refined_proposals(out, scene.xyz, self.patches, alternate=self.refine == "alternate")
+        return refined_proposals(out, scene.xyz, self.patches, alternate=self.refine == "alternate",
+                                 grasp_xyz_G=grasp.xyz)
 
 
 def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
-                      patches: DemoPatches, *, alternate: bool = False) -> core_types.PoseProposals:
-    """``proposals`` refined on ``patches`` (:func:`~manip_system.learning.refine.refine_poses`) and
-    ranked by the fit, best first; ``scores`` become ``-residual`` [m²], the sampler's scores move to
+                      patches: DemoPatches | DemoArrangements, *, alternate: bool = False,
+                      grasp_xyz_G: np.ndarray | None = None) -> core_types.PoseProposals:
+    """``proposals`` refined on the demonstrations' geometry and ranked by the fit, best first:
+    grasps on ``patches`` (:func:`~manip_system.learning.refine.refine_poses`), releases on
+    arrangements (:func:`~manip_system.learning.arrangements.refine_releases`, which needs the
+    grasp cloud ``grasp_xyz_G``). ``scores`` become ``-residual`` [m²], the sampler's scores move to
     ``info["sampler_scores"]`` and the corrections to ``info["refine_shift_m"]`` / ``["refine_turn_rad"]``."""
     t0 = time.perf_counter()
-    r = refine_poses(proposals.X_WG, scene_xyz_W, patches)
+    if isinstance(patches, DemoArrangements):
+        if grasp_xyz_G is None:
+            raise ValueError("refining releases on arrangements needs the grasp cloud (grasp_xyz_G)")
+        r = refine_releases(proposals.X_WG, scene_xyz_W, np.asarray(grasp_xyz_G, dtype=np.float64), patches)
+    else:
+        r = refine_poses(proposals.X_WG, scene_xyz_W, patches)
     info = dict(proposals.info, sampler_scores=proposals.scores.tolist(), refine_shift_m=r.shift.tolist(),
                 refine_turn_rad=r.turn.tolist(), refine_patch=r.patch.tolist())
     info["refine_seconds"] = time.perf_counter() - t0

@@ -145,12 +145,12 @@ class Refined:
     turn: np.ndarray
 
 
-def _to_G(X_WG: np.ndarray, xyz_W: np.ndarray) -> np.ndarray:
+def to_G(X_WG: np.ndarray, xyz_W: np.ndarray) -> np.ndarray:
     R, p = X_WG[:3, :3], X_WG[:3, 3]
     return (xyz_W - p) @ R
 
 
-def _voxel_thin(xyz: np.ndarray, size: float) -> np.ndarray:
+def voxel_thin(xyz: np.ndarray, size: float) -> np.ndarray:
     """The first point of ``xyz`` in every voxel of ``size`` (order kept)."""
     if size <= 0 or len(xyz) == 0:
         return xyz
@@ -172,8 +172,8 @@ def build_patches(demos, stage: str, config: PatchConfig | None = None) -> DemoP
     parts = []
     for demo in demos:
         s = demo.stage(stage)
-        p = _to_G(np.asarray(s.X_WG, dtype=np.float64), np.asarray(s.scene.xyz, dtype=np.float64))
-        p = _voxel_thin(p[np.linalg.norm(p, axis=1) < config.radius + config.trim], config.voxel)
+        p = to_G(np.asarray(s.X_WG, dtype=np.float64), np.asarray(s.scene.xyz, dtype=np.float64))
+        p = voxel_thin(p[np.linalg.norm(p, axis=1) < config.radius + config.trim], config.voxel)
         if len(p) >= config.min_points:
             parts.append(p)
     if not parts:
@@ -183,7 +183,7 @@ def build_patches(demos, stage: str, config: PatchConfig | None = None) -> DemoP
     return DemoPatches(np.concatenate(parts), offsets, config)
 
 
-def _kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+def kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """The rigid ``[4, 4]`` Δ minimising ``Σ |Δ·a_i − b_i|²``."""
     ca, cb = A.mean(axis=0), B.mean(axis=0)
     U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
@@ -207,7 +207,7 @@ def _fit(q0: np.ndarray, tree: cKDTree, target: np.ndarray, cfg: PatchConfig, T:
         pair = np.isfinite(dist)
         if pair.sum() < cfg.min_points:
             return T, np.inf
-        step = _kabsch(q[near][pair], target[idx[pair]])
+        step = kabsch(q[near][pair], target[idx[pair]])
         T = step @ T
         if np.linalg.norm(step[:3, 3]) < 1e-5 and np.trace(step[:3, :3]) > 3.0 - 1e-7:
             break
@@ -244,7 +244,7 @@ def refine_poses(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches
         local = scene[scene_tree.query_ball_point(X[k, :3, 3], reach)]
         if len(local) < cfg.min_points:
             continue
-        q0 = _to_G(X[k], local)
+        q0 = to_G(X[k], local)
         # A few steps against every patch, then the best few to convergence.
         fits = [_fit(q0, tree, target, cfg, np.eye(4), _SCREEN_STEPS) for tree, target in zip(trees, targets)]
         order = np.argsort([r for _, r in fits], kind="stable")[:_KEEP]

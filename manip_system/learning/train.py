@@ -41,6 +41,12 @@ import torch
 
 from manip_system.core.config import load_dataclass, require_positive, to_dict
 from manip_system.learning import diffusion
+from manip_system.learning.arrangements import (
+    ArrangementConfig,
+    DemoArrangements,
+    build_arrangements,
+    is_arrangements_state,
+)
 from manip_system.learning.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from manip_system.learning.dataset import STAGES, Demo, dataset_fingerprint
 from manip_system.learning.encoder import SceneGraph
@@ -416,7 +422,7 @@ def train(
         try:
             num_patches = attach_patches(out_path, demos)
         except ValueError as e:  # demonstrations too sparse around their poses: propose unrefined
-            warnings.warn(f"{out_path}: no scene patches stored ({e})", stacklevel=2)
+            warnings.warn(f"{out_path}: no refinement geometry stored ({e})", stacklevel=2)
     wall = time.perf_counter() - t0
     done = cfg.steps - start
     return {
@@ -486,29 +492,30 @@ def attach_templates(path: str | Path, demos: Sequence[Demo]) -> int:
     return len(templates)
 
 
-#: Stages whose proposals are refined on the demonstrations' scene patches (:mod:`.refine`). A
-#: release is not: its pose follows from where the object is held, which the patch around G does
-#: not show (on the mug's place, refining raised the held-out top-1 only from 0.10 to 0.15).
-PATCH_STAGES = ("pick",)
+#: Stages whose proposals are refined on the demonstrations' own geometry: a pick on the scene
+#: patches around its grasps (:mod:`.refine`), a release on the arrangements of held object and
+#: fixture (:mod:`.arrangements`: where the object is held decides the release, which the patch
+#: around G alone does not show).
+PATCH_STAGES = ("pick", "place")
 
 
 def attach_patches(path: str | Path, demos: Sequence[Demo], *, other_demos: bool = False,
-                   config: PatchConfig | None = None) -> int:
-    """Cut the demonstrations' local scene patches (:mod:`~manip_system.learning.refine`) and store
-    them, with the demonstrations' fingerprint, in the pick checkpoint ``path``.
+                   config: PatchConfig | ArrangementConfig | None = None) -> int:
+    """Cut the demonstrations' geometry that proposals are refined on and store it, with the
+    demonstrations' fingerprint, in the checkpoint ``path``: for a pick model the local scene
+    patches (:mod:`~manip_system.learning.refine`), for a place model the arrangements of held
+    object and fixture (:mod:`~manip_system.learning.arrangements`).
 
-    :func:`train` ends with this for a pick model. The patches are the demonstrations' own geometry,
-    not learned, so with ``other_demos`` they may come from other demonstrations of the task than
-    the ones trained on (a recollection with the same command, say); their fingerprint is recorded.
-    Returns the number of patches.
+    :func:`train` ends with this. The geometry is the demonstrations' own, not learned, so with
+    ``other_demos`` it may come from other demonstrations of the task than the ones trained on (a
+    recollection with the same command, say); their fingerprint is recorded. Returns the number of
+    demonstrations stored.
 
     Raises:
-        ValueError: a place checkpoint, demonstrations of another task, or (without ``other_demos``)
-            not the ones the model was trained on.
+        ValueError: demonstrations of another task, or (without ``other_demos``) not the ones the
+            model was trained on, or a ``config`` of the other stage's kind.
     """
     ckpt = load_checkpoint(path)
-    if ckpt.stage not in PATCH_STAGES:
-        raise ValueError(f"{path}: a {ckpt.stage} model; only {' and '.join(PATCH_STAGES)} models are refined on patches")
     demos = list(demos)
     tasks = sorted({d.task for d in demos})
     if tasks != [ckpt.task]:
@@ -519,17 +526,23 @@ def attach_patches(path: str | Path, demos: Sequence[Demo], *, other_demos: bool
             f"{path}: these demonstrations (fingerprint {fp[:12]}) are not the ones the model was "
             f"trained on ({ckpt.fingerprint[:12]}); other_demos=True (CLI: --other-demos) allows them"
         )
-    patches = build_patches(demos, ckpt.stage, config)
-    ckpt.patches, ckpt.patches_fingerprint = patches.state(), fp
+    kind = PatchConfig if ckpt.stage == "pick" else ArrangementConfig
+    if config is not None and not isinstance(config, kind):
+        raise ValueError(f"{path}: a {ckpt.stage} model takes {kind.__name__}, got {type(config).__name__}")
+    geometry = build_patches(demos, "pick", config) if ckpt.stage == "pick" else build_arrangements(demos, config)
+    ckpt.patches, ckpt.patches_fingerprint = geometry.state(), fp
     save_checkpoint(path, ckpt)
-    return len(patches)
+    return len(geometry)
 
 
-def load_patches(ckpt: Checkpoint, path: str | Path) -> DemoPatches | None:
-    """The patches stored in ``ckpt`` (read from ``path``), or None; a ValueError names the file."""
+def load_patches(ckpt: Checkpoint, path: str | Path) -> DemoPatches | DemoArrangements | None:
+    """The refinement geometry stored in ``ckpt`` (read from ``path``): a pick model's patches, a
+    place model's arrangements, or None; a ValueError names the file."""
     if ckpt.patches is None:
         return None
     try:
+        if is_arrangements_state(ckpt.patches):
+            return DemoArrangements.from_state(ckpt.patches)
         return DemoPatches.from_state(ckpt.patches)
     except ValueError as e:
         raise ValueError(f"{path}: patches do not load: {e}") from e

@@ -510,6 +510,13 @@ def _jsonable(x: Any) -> Any:
 DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}
 
 
+#: The place refinement each task's full stack uses unless told otherwise: none. The place
+#: models refine their releases on the demonstrations' arrangements (learning/arrangements.py,
+#: which took the offline top-1 to the targets on default scenes), but the stack seats bottle
+#: releases and threads mug releases on the peg itself, and has not been measured on refined ones.
+DEFAULT_REFINE_PLACES = {"mug_on_hanger": "off", "bottle_on_tray": "off"}
+
+
 def pick_refinement(task: str, refine_picks: bool | str | None) -> str:
     """The pick refinement mode (``"off"``, ``"ranked"`` or ``"alternate"``) that ``refine_picks``
     asks for on ``task``: None is the task's :data:`DEFAULT_REFINE_PICKS`, True ``"ranked"``,
@@ -518,9 +525,19 @@ def pick_refinement(task: str, refine_picks: bool | str | None) -> str:
     Raises:
         ValueError: an unknown mode.
     """
+    return _refinement(DEFAULT_REFINE_PICKS, task, refine_picks)
+
+
+def place_refinement(task: str, refine_places: bool | str | None = None) -> str:
+    """The place refinement mode that ``refine_places`` asks for on ``task``, as
+    :func:`pick_refinement` (None: the task's :data:`DEFAULT_REFINE_PLACES`)."""
+    return _refinement(DEFAULT_REFINE_PLACES, task, refine_places)
+
+
+def _refinement(defaults: dict[str, str], task: str, requested: bool | str | None) -> str:
     from manip_system.learning.pose_model import refine_mode
 
-    return DEFAULT_REFINE_PICKS.get(task, "off") if refine_picks is None else refine_mode(refine_picks)
+    return defaults.get(task, "off") if requested is None else refine_mode(requested)
 
 
 def run_learned_episode(
@@ -535,6 +552,7 @@ def run_learned_episode(
     threads: int = 1,
     object_file: str | Path | None = None,
     refine_picks: bool | str | None = None,
+    refine_places: bool | str | None = None,
 ) -> dict[str, Any]:
     """One complete episode with the shipped (or given) pick and place checkpoints.
 
@@ -553,6 +571,8 @@ def run_learned_episode(
             ``"ranked"``, ``"alternate"`` (refined and sampled candidates alternately; see
             :class:`~manip_system.learning.pose_model.PoseModel`) or False / ``"off"``; None: the
             task's :data:`DEFAULT_REFINE_PICKS` (the result's ``refine_picks`` says which ran).
+        refine_places: the same for the place proposals, on the demonstrations' arrangements
+            (:mod:`manip_system.learning.arrangements`); None: :data:`DEFAULT_REFINE_PLACES`.
 
     Raises:
         FileNotFoundError: a checkpoint or ``object_file`` is missing (the message names it).
@@ -569,6 +589,7 @@ def run_learned_episode(
     torch.set_num_threads(threads)
     models = load_task_models(task, checkpoints)
     models["pick"] = models["pick"].with_refinement(pick_refinement(task, refine_picks))
+    models["place"] = models["place"].with_refinement(place_refinement(task, refine_places))
     t0 = time.perf_counter()
     stack = build_full_stack(
         sample_task_scenario(task, seed, split, object_file=object_file),
@@ -590,5 +611,6 @@ def run_learned_episode(
     out["timings"]["build"] = build_s
     out.update(seed=seed, split=split, checkpoints={k: m.info for k, m in models.items()},
                refine_picks=models["pick"].refine if models["pick"].patches is not None else "off",
+               refine_places=models["place"].refine if models["place"].patches is not None else "off",
                object_file=None if object_file is None else str(object_file))
     return out

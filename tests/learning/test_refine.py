@@ -176,10 +176,15 @@ def test_attach_patches_checks_the_demonstrations(tmp_path: Path, demos) -> None
     cfg = TrainConfig(model=TINY, steps=2, checkpoint_every=1000, threads=1, seed=0)
     pick, place = tmp_path / "pick.pt", tmp_path / "place.pt"
     train(demos, "pick", pick, cfg, progress=False)
-    report = train(demos, "place", place, cfg, progress=False)
+    # a place model stores arrangements instead (tests/learning/test_arrangements.py); these
+    # demonstrations hold too few object points beyond the fingers for one
+    with pytest.warns(UserWarning, match="no refinement geometry stored"):
+        report = train(demos, "place", place, cfg, progress=False)
     assert report["patches"] == 0 and load_checkpoint(place).patches is None
-    with pytest.raises(ValueError, match="a place model; only pick models"):
+    with pytest.raises(ValueError, match="none of 2 demonstrations has 30 held-object"):
         attach_patches(place, demos)
+    with pytest.raises(ValueError, match="takes ArrangementConfig, got PatchConfig"):
+        attach_patches(place, demos, config=PatchConfig())
     other = [synthetic_demo(7, task="mug_on_hanger", n_scene=3000, n_grasp=60)]
     with pytest.raises(ValueError, match="not the ones the model was trained on"):
         attach_patches(pick, other)

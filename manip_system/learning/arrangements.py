@@ -1,0 +1,446 @@
+"""Refining release candidates on the demonstrations' arrangements (held object against fixture).
+
+A release pose follows from two things a sampled candidate may get a little or badly wrong: how
+the object sits in the gripper (the grasp cloud O_e) and where the fixture is (the scene). Each
+place demonstration d shows one right *arrangement*: the held object's points ``H_d`` (the grasp
+cloud beyond the finger pads) and the fixture's points ``F_d`` (the scene points within
+``fixture_radius`` of the held object at the demonstrated release), both in that demonstration's
+gripper frame G_d. A candidate X_WG is refined against the arrangements:
+
+1. each demonstration's held object is registered to the one held now, in G: ``T_d`` takes G_d's
+   points onto the current grasp (symmetric trimmed ICP from ``turns`` starting turns about z_G,
+   once per call; the demonstration's points near its fixture, the part that meets it, weigh 1
+   and the rest ``far_weight``, so that a mug of another size still lands handle on handle);
+2. the arrangement is put where the candidate puts the held object (``A = X_WG · T_d``) and its
+   fixture points are aligned to the scene by trimmed ICP (coarse, then fine), which moves the
+   whole arrangement, object and all, onto the fixture that is really there;
+3. the release is then ``A · T_d⁻¹``: the current object where the demonstration's was, relative
+   to the fixture. Each candidate is aligned this way to the ``keep`` demonstrations that fit it
+   best after a few steps, and the releases that agree with the best-fitting one (within
+   ``agree_shift`` / ``agree_turn``) are averaged: each registration is a few degrees off alone.
+
+The fit's residual (the fixture's mean squared distance to the scene, each point capped at
+``trim``, plus the registration's) ranks the candidates. A correction larger than ``max_shift`` /
+``max_turn`` is not trusted: that candidate keeps its pose and counts as fitting worst. Everything
+is rigid and in the clouds' own frames, so the refinement keeps the model's bi-equivariance:
+moving the scene moves the refined releases, turning the grasp turns them. It also keeps its
+blindness to gravity: a thin tray's plate fits the same from either side, so a release mirrored
+under it (which the model proposes on raised, tilted trays) fits as well as the right one.
+
+Numpy and scipy only; the arrangements travel in the checkpoint (:meth:`DemoArrangements.state`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from manip_system.core.config import require_positive
+from manip_system.learning.refine import Refined, to_G, voxel_thin
+
+_KEYS = ("held", "held_offsets", "fixture", "fixture_offsets", "config")
+_INT_FIELDS = ("iterations", "min_points", "turns", "max_points", "keep")
+_CONFIG_ORDER = ("held_margin", "held_slack", "fixture_radius", "trim", "coarse_trim", "iterations", "min_points",
+                 "max_shift", "max_turn", "voxel", "turns", "max_points", "keep", "agree_shift", "agree_turn",
+                 "contact_radius", "far_weight")
+#: Alignment steps from every start before the best few (``_KEEP`` starting turns of a registration,
+#: ``keep`` demonstrations of a candidate) go on to the end.
+_SCREEN_STEPS, _KEEP = 4, 3
+
+
+@dataclass(frozen=True)
+class ArrangementConfig:
+    """Settings of the arrangements and of the alignments.
+
+    Attributes:
+        held_margin: grasp-cloud points more than this beyond the finger pads along +z_G are the
+            held object's [m] (nearer ones are the fingers', the same in every grasp).
+        held_slack: a demonstration's held object is cut this much further out [m], so that its
+            cut edge does not pin the registration to the current one's, both at the same depth in
+            G whatever the grasp: the object's own shape (a bottle's base, a mug's handle) does.
+        fixture_radius: scene points within this of the held object at the release form the
+            fixture [m].
+        trim: point pairs farther apart than this are left out of the fine alignment steps; the
+            residual caps each point's distance here [m].
+        coarse_trim: the same for the first, coarse steps [m].
+        iterations: most alignment steps per stage (it stops earlier once a step moves < 1e-5).
+        min_points: fewest points (and pairs) an alignment needs.
+        max_shift, max_turn: largest trusted correction of a candidate [m], [rad].
+        voxel: arrangements are thinned to one point per voxel of this size [m] (0: not thinned).
+        turns: starting turns about z_G for registering the held objects.
+        max_points: a thinned cloud with more points keeps this many, evenly spaced in its order.
+        keep: demonstrations each candidate is aligned to the end against (the best-fitting after
+            a few steps against all).
+        agree_shift, agree_turn: the refined poses from those demonstrations within these of the
+            best-fitting one [m], [rad] are averaged into the refined candidate.
+        contact_radius: a demonstration's held points within this of its fixture are the
+            contact part, weighted 1 in the registration [m].
+        far_weight: the weight of its other held points (1: all alike).
+    """
+
+    held_margin: float = 0.02
+    held_slack: float = 0.015
+    fixture_radius: float = 0.06
+    trim: float = 0.008
+    coarse_trim: float = 0.025
+    iterations: int = 30
+    min_points: int = 30
+    max_shift: float = 0.08
+    max_turn: float = 0.8
+    voxel: float = 0.004
+    turns: int = 12
+    max_points: int = 400
+    keep: int = 3
+    agree_shift: float = 0.01
+    agree_turn: float = 0.15
+    contact_radius: float = 0.02
+    far_weight: float = 0.1
+
+    def __post_init__(self) -> None:
+        require_positive(self, "held_margin", "held_slack", "fixture_radius", "trim", "coarse_trim", "max_shift", "max_turn",
+                         "agree_shift", "agree_turn", "contact_radius", "far_weight")
+        if not (np.isfinite(self.voxel) and self.voxel >= 0):
+            raise ValueError(f"ArrangementConfig.voxel must be >= 0, got {self.voxel!r}")
+        for name in _INT_FIELDS:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"ArrangementConfig.{name} must be an integer >= 1, got {v!r}")
+
+
+def _ragged(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+    return (np.concatenate(parts) if parts else np.zeros((0, 3))), offsets
+
+
+def _check_ragged(points: np.ndarray, offsets: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(points, dtype=np.float64)
+    o = np.asarray(offsets, dtype=np.int64)
+    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+        raise ValueError(f"DemoArrangements.{name} must be finite [P, 3], got shape {p.shape}")
+    if o.ndim != 1 or len(o) < 2 or o[0] != 0 or o[-1] != len(p) or np.any(np.diff(o) < 0):
+        raise ValueError(f"DemoArrangements.{name}_offsets must run from 0 to {len(p)} without decreasing, "
+                         f"got {o.tolist()}")
+    return p, o
+
+
+@dataclass(frozen=True)
+class DemoArrangements:
+    """The arrangements of D place demonstrations, each in its own gripper frame G_d.
+
+    Attributes:
+        held: ``[P, 3]`` held-object points [m], the demonstrations' one after the other.
+        held_offsets: ``[D + 1]``: demonstration d's are ``held[held_offsets[d]:held_offsets[d + 1]]``.
+        fixture: ``[Q, 3]`` fixture points [m], likewise.
+        fixture_offsets: ``[D + 1]``.
+        config: how they were cut and how candidates are aligned to them.
+    """
+
+    held: np.ndarray
+    held_offsets: np.ndarray
+    fixture: np.ndarray
+    fixture_offsets: np.ndarray
+    config: ArrangementConfig = ArrangementConfig()
+
+    def __post_init__(self) -> None:
+        h, ho = _check_ragged(self.held, self.held_offsets, "held")
+        f, fo = _check_ragged(self.fixture, self.fixture_offsets, "fixture")
+        if len(ho) != len(fo):
+            raise ValueError(f"DemoArrangements: {len(ho) - 1} held objects but {len(fo) - 1} fixtures")
+        for name, value in (("held", h), ("held_offsets", ho), ("fixture", f), ("fixture_offsets", fo)):
+            object.__setattr__(self, name, value)
+
+    def __len__(self) -> int:
+        return len(self.held_offsets) - 1
+
+    def held_points(self, d: int) -> np.ndarray:
+        """``[M_d, 3]`` held-object points of demonstration ``d`` in G_d."""
+        return self.held[self.held_offsets[d]:self.held_offsets[d + 1]]
+
+    def fixture_points(self, d: int) -> np.ndarray:
+        """``[N_d, 3]`` fixture points of demonstration ``d`` in G_d."""
+        return self.fixture[self.fixture_offsets[d]:self.fixture_offsets[d + 1]]
+
+    def state(self) -> dict[str, torch.Tensor]:
+        """Plain tensors for a checkpoint (see :meth:`from_state`)."""
+        cfg = asdict(self.config)
+        return {
+            "held": torch.as_tensor(self.held, dtype=torch.float32),
+            "held_offsets": torch.as_tensor(self.held_offsets, dtype=torch.int64),
+            "fixture": torch.as_tensor(self.fixture, dtype=torch.float32),
+            "fixture_offsets": torch.as_tensor(self.fixture_offsets, dtype=torch.int64),
+            "config": torch.tensor([float(cfg[k]) for k in _CONFIG_ORDER], dtype=torch.float64),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict) -> DemoArrangements:
+        """Rebuild from :meth:`state`; a ValueError names what is missing or malformed."""
+        if not isinstance(state, dict) or any(k not in state for k in _KEYS):
+            have = sorted(state) if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"arrangements need the keys {list(_KEYS)}, got {have}")
+        values = [float(v) for v in torch.as_tensor(state["config"]).reshape(-1).tolist()]
+        if len(values) != len(_CONFIG_ORDER):
+            raise ValueError(f"arrangements config needs {len(_CONFIG_ORDER)} values, got {len(values)}")
+        kw = {k: (int(v) if k in _INT_FIELDS else v) for k, v in zip(_CONFIG_ORDER, values)}
+        return cls(
+            held=torch.as_tensor(state["held"]).double().numpy(),
+            held_offsets=torch.as_tensor(state["held_offsets"]).numpy(),
+            fixture=torch.as_tensor(state["fixture"]).double().numpy(),
+            fixture_offsets=torch.as_tensor(state["fixture_offsets"]).numpy(),
+            config=ArrangementConfig(**kw),
+        )
+
+
+def is_arrangements_state(state: object) -> bool:
+    """Whether a checkpoint's stored geometry is arrangements (place) rather than patches (pick)."""
+    return isinstance(state, dict) and "fixture" in state
+
+
+def _thin(xyz: np.ndarray, config: ArrangementConfig) -> np.ndarray:
+    """``xyz`` thinned to one point per voxel, then to at most ``max_points`` evenly spaced."""
+    xyz = voxel_thin(xyz, config.voxel)
+    if len(xyz) > config.max_points:
+        xyz = xyz[np.linspace(0, len(xyz) - 1, config.max_points).round().astype(np.int64)]
+    return xyz
+
+
+def held_points(grasp_xyz_G: np.ndarray, config: ArrangementConfig, *, demonstrated: bool = False) -> np.ndarray:
+    """The held object's points of a grasp cloud in G, thinned: those beyond
+    :attr:`ArrangementConfig.held_margin` (plus ``held_slack`` for a ``demonstrated`` one)."""
+    xyz = np.asarray(grasp_xyz_G, dtype=np.float64).reshape(-1, 3)
+    margin = config.held_margin + (config.held_slack if demonstrated else 0.0)
+    return _thin(xyz[xyz[:, 2] > margin], config)
+
+
+def build_arrangements(demos, config: ArrangementConfig | None = None) -> DemoArrangements:
+    """Cut the arrangement of every place demonstration (``demo.place``: its scene cloud in W, its
+    grasp cloud in G and its demonstrated X_WG). A demonstration with fewer than ``min_points``
+    held or fixture points gives none.
+
+    Raises:
+        ValueError: no demonstration gives an arrangement.
+    """
+    config = config or ArrangementConfig()
+    demos = list(demos)
+    held, fixture = [], []
+    for demo in demos:
+        s = demo.stage("place")
+        X = np.asarray(s.X_WG, dtype=np.float64)
+        h = held_points(s.grasp.xyz, config, demonstrated=True)
+        if len(h) < config.min_points:
+            continue
+        scene_G = to_G(X, np.asarray(s.scene.xyz, dtype=np.float64))
+        dist, _ = cKDTree(held_points(s.grasp.xyz, config)).query(scene_G, distance_upper_bound=config.fixture_radius)
+        f = _thin(scene_G[np.isfinite(dist)], config)
+        if len(f) < config.min_points:
+            continue
+        held.append(h)
+        fixture.append(f)
+    if not held:
+        raise ValueError(f"none of {len(demos)} demonstrations has {config.min_points} held-object and fixture "
+                         f"points at its place pose")
+    h, ho = _ragged(held)
+    f, fo = _ragged(fixture)
+    return DemoArrangements(h, ho, f, fo, config)
+
+
+def contact_weights(arrangements: DemoArrangements, d: int) -> np.ndarray:
+    """``[M_d]`` registration weights of demonstration ``d``'s held points: 1 within
+    ``contact_radius`` of its fixture (the part that meets it: a mug's handle, a bottle's base),
+    ``far_weight`` elsewhere. Where the object meets the fixture decides the release; the rest of
+    an instance of another size would pull that part off."""
+    cfg = arrangements.config
+    dist, _ = cKDTree(arrangements.fixture_points(d)).query(arrangements.held_points(d))
+    return np.where(dist < cfg.contact_radius, 1.0, cfg.far_weight)
+
+
+def _kabsch_batch(A: np.ndarray, B: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``[S, 4, 4]`` rigid T_s minimising ``Σ_i w_si |T_s·a_si − b_si|²`` (``A``, ``B`` [S, N, 3],
+    weights ``w`` [S, N] with a positive sum in every row)."""
+    ws = w.sum(axis=1)[:, None]
+    ca = (w[:, None, :] @ A)[:, 0] / ws
+    cb = (w[:, None, :] @ B)[:, 0] / ws
+    H = np.transpose((A - ca[:, None]) * w[..., None], (0, 2, 1)) @ (B - cb[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = np.transpose(Vt, (0, 2, 1)), np.transpose(U, (0, 2, 1))
+    D = np.tile(np.eye(3), (len(A), 1, 1))
+    D[:, 2, 2] = np.sign(np.linalg.det(V @ Ut))
+    T = np.tile(np.eye(4), (len(A), 1, 1))
+    T[:, :3, :3] = V @ D @ Ut
+    T[:, :3, 3] = cb - (T[:, :3, :3] @ ca[..., None])[..., 0]
+    return T
+
+
+def _apply(T: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """``[S, N, 3]``: the points ``xyz [N, 3]`` moved by each ``T [S, 4, 4]``."""
+    return xyz @ np.transpose(T[:, :3, :3], (0, 2, 1)) + T[:, None, :3, 3]
+
+
+def _align(src: np.ndarray, tree: cKDTree, T: np.ndarray, trims: list[float], *, src_tree: cKDTree | None = None,
+           back: np.ndarray | None = None, weights: np.ndarray | None = None,
+           min_points: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Trimmed point-to-point ICP of ``src [N, 3]`` onto the points of ``tree``, from each of the
+    starts ``T [S, 4, 4]`` at once, one step per entry of ``trims`` (that step's pair cut-off).
+
+    With ``back`` (target points that must be matched too) and ``src_tree`` (a tree of ``src``),
+    each step also pairs every point of ``back`` with its nearest moved source point: a symmetric
+    registration. ``weights [N]`` weigh the source points' pairs (default: all 1). Returns
+    (T [S, 4, 4], residual [S]): the weighted mean squared distance of the source points to the
+    target, each capped at the last trim, plus the mean of ``back``'s to the source; inf for a
+    start with fewer than ``min_points`` pairs.
+    """
+    target = tree.data
+    S, N = len(T), len(src)
+    ws = np.ones(N) if weights is None else np.asarray(weights, dtype=np.float64)
+    both = back is not None and len(back) > 0 and src_tree is not None
+    dead = np.zeros(S, dtype=bool)
+
+    def pairs(T: np.ndarray, trim: float):
+        d1, i1 = tree.query(_apply(T, src).reshape(-1, 3), distance_upper_bound=trim)
+        d1, i1 = d1.reshape(S, N), i1.reshape(S, N)
+        if not both:
+            return d1, i1, None, None
+        inv = np.linalg.inv(T)  # nearest moved source point of b = nearest source point of T⁻¹·b
+        d2, i2 = src_tree.query(_apply(inv, back).reshape(-1, 3), distance_upper_bound=trim)
+        return d1, i1, d2.reshape(S, -1), i2.reshape(S, -1)
+
+    for step, trim in enumerate(trims):
+        d1, i1, d2, i2 = pairs(T, trim)
+        w1 = np.isfinite(d1)
+        A, B, w = np.broadcast_to(src, (S, N, 3)), target[np.minimum(i1, len(target) - 1)], w1
+        count = w1.sum(axis=1)
+        w = w1 * ws
+        if both:
+            w2 = np.isfinite(d2)
+            A = np.concatenate([A, src[np.minimum(i2, N - 1)]], axis=1)
+            B = np.concatenate([B, np.broadcast_to(back, (S,) + back.shape)], axis=1)
+            w = np.concatenate([w, w2], axis=1)
+            count = count + w2.sum(axis=1)
+        dead |= (count < min_points) | (w.sum(axis=1) <= 0)
+        w = np.where(dead[:, None], 1.0, w.astype(np.float64))  # dead starts: any rigid fit, discarded
+        new = _kabsch_batch(A, B, w)
+        still = np.abs(new - T).max() < 1e-6
+        T = new
+        if still and all(t == trim for t in trims[step + 1:]):  # converged, and no finer cut-off to come
+            break
+    trim = trims[-1] if trims else np.inf
+    d1, _, d2, _ = pairs(T, trim)
+    residual = (np.minimum(d1, trim) ** 2) @ ws / ws.sum()
+    if both:
+        residual = residual + np.mean(np.minimum(d2, trim) ** 2, axis=1)
+    return T, np.where(dead, np.inf, residual)
+
+
+def _schedule(cfg: ArrangementConfig, steps: int, start: int = 0) -> list[float]:
+    """The pair cut-offs of alignment steps ``start .. start + steps``: coarse for the first third
+    of :attr:`ArrangementConfig.iterations`, then fine."""
+    coarse = max(1, cfg.iterations // 3)
+    return [cfg.coarse_trim if i < coarse else cfg.trim for i in range(start, start + steps)]
+
+
+def _rot_z(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros((len(a), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def register_held(held_d: np.ndarray, held_now: np.ndarray, cfg: ArrangementConfig,
+                  weights: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """``T`` [4, 4] in G taking a demonstration's held-object points onto the current ones, and the
+    fit's residual [m²]: the best of symmetric trimmed ICP runs started from ``cfg.turns`` turns
+    about z_G (centroid onto centroid). The current points beyond twice ``held_slack`` past the
+    cut must be matched as well as the demonstration's: so the object's far end (a bottle's base)
+    pins how deep it is held."""
+    tree, src_tree = cKDTree(held_now), cKDTree(held_d)
+    back = held_now[held_now[:, 2] > cfg.held_margin + 2 * cfg.held_slack]
+    T = np.tile(np.eye(4), (cfg.turns, 1, 1))
+    T[:, :3, :3] = _rot_z(np.arange(cfg.turns) * (2 * np.pi / cfg.turns))
+    T[:, :3, 3] = held_now.mean(axis=0) - T[:, :3, :3] @ held_d.mean(axis=0)
+    kw = dict(src_tree=src_tree, back=back, weights=weights, min_points=cfg.min_points)
+    T, r = _align(held_d, tree, T, _schedule(cfg, _SCREEN_STEPS), **kw)
+    keep = np.argsort(r, kind="stable")[:_KEEP]
+    keep = keep[np.isfinite(r[keep])]
+    if len(keep) == 0:
+        return np.eye(4), np.inf
+    T, r = _align(held_d, tree, T[keep], _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS), **kw)
+    best = int(np.argmin(r))
+    return T[best], float(r[best])
+
+
+def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.ndarray,
+                    arrangements: DemoArrangements) -> Refined:
+    """Refine each release candidate ``X_WG [K, 4, 4]`` on the arrangement it fits best (see the
+    module docstring); :class:`~manip_system.learning.refine.Refined`'s ``patch`` is the index of
+    that demonstration.
+
+    Args:
+        X_WG: candidate release poses of G in W.
+        scene_xyz_W: ``[N, 3]`` scene cloud in W [m].
+        grasp_xyz_G: ``[M, 3]`` grasp cloud in G [m] (the fingers and the held object).
+        arrangements: the demonstrations' arrangements.
+    """
+    cfg = arrangements.config
+    X0 = np.array(X_WG, dtype=np.float64).reshape(-1, 4, 4)
+    X = X0.copy()
+    K = len(X)
+    residual = np.full(K, 2 * cfg.trim ** 2)
+    best_demo = np.full(K, -1, dtype=np.int64)
+    shift, turn = np.zeros(K), np.zeros(K)
+    scene = np.asarray(scene_xyz_W, dtype=np.float64).reshape(-1, 3)
+    held_now = held_points(grasp_xyz_G, cfg)
+    if K == 0 or len(scene) < cfg.min_points or len(held_now) < cfg.min_points:
+        return Refined(X, residual, best_demo, shift, turn)
+    regs = [register_held(arrangements.held_points(d), held_now, cfg, contact_weights(arrangements, d))
+            for d in range(len(arrangements))]
+    demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
+    if not demos:
+        return Refined(X, residual, best_demo, shift, turn)
+    tree = cKDTree(scene)
+    # A few steps for every (candidate, demonstration), then each candidate's best few to the end.
+    fits = {d: _align(arrangements.fixture_points(d), tree, X @ regs[d][0], _schedule(cfg, _SCREEN_STEPS),
+                      min_points=cfg.min_points) for d in demos}
+    total = np.stack([fits[d][1] + regs[d][1] for d in demos], axis=1)  # [K, D']
+    keep = np.argsort(total, axis=1, kind="stable")[:, :cfg.keep]
+    trusted: list[list[tuple[float, np.ndarray, int]]] = [[] for _ in range(K)]
+    for j, d in enumerate(demos):
+        ks = np.flatnonzero((keep == j).any(axis=1) & np.isfinite(total[:, j]))
+        if len(ks) == 0:
+            continue
+        A, r = _align(arrangements.fixture_points(d), tree, fits[d][0][ks],
+                      _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS), min_points=cfg.min_points)
+        X_new = A @ np.linalg.inv(regs[d][0])
+        for i, k in enumerate(ks):
+            dp, da = _distance(X0[k], X_new[i])
+            if np.isfinite(r[i]) and dp <= cfg.max_shift and da <= cfg.max_turn:
+                trusted[k].append((float(r[i] + regs[d][1]), X_new[i], d))
+    for k, fits_k in enumerate(trusted):
+        if not fits_k:
+            continue
+        score, X_best, d = min(fits_k, key=lambda f: f[0])
+        X[k] = _consensus(X_best, [f[1] for f in fits_k], cfg)
+        residual[k], best_demo[k] = score, d
+        shift[k], turn[k] = _distance(X0[k], X[k])
+    return Refined(X, residual, best_demo, shift, turn)
+
+
+
+def _distance(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
+    """(position [m], rotation [rad]) between two poses."""
+    R = X_a[:3, :3].T @ X_b[:3, :3]
+    return float(np.linalg.norm(X_b[:3, 3] - X_a[:3, 3])), float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _consensus(X_best: np.ndarray, poses: list[np.ndarray], cfg: ArrangementConfig) -> np.ndarray:
+    """The mean of the refined poses (from different demonstrations) that agree with the best-fitting
+    one within ``cfg.agree_shift`` / ``cfg.agree_turn``: each registration is a few degrees off on
+    its own (the partial views of two instances), and their errors differ."""
+    near = [X_best] + [P for P in poses if P is not X_best and _distance(X_best, P)[0] <= cfg.agree_shift
+                       and _distance(X_best, P)[1] <= cfg.agree_turn]
+    out = np.eye(4)
+    out[:3, 3] = np.mean([P[:3, 3] for P in near], axis=0)
+    U, _, Vt = np.linalg.svd(np.sum([P[:3, :3] for P in near], axis=0))
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return out

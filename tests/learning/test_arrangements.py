@@ -1,0 +1,210 @@
+"""Refinement of releases on the demonstrations' arrangements: recovery, bi-equivariance, limits, storage, use."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from manip_system.core.types import PointCloud
+from manip_system.learning.arrangements import (
+    ArrangementConfig,
+    DemoArrangements,
+    build_arrangements,
+    held_points,
+    is_arrangements_state,
+    refine_releases,
+)
+
+
+def _pose(rotvec, p) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    X[:3, 3] = p
+    return X
+
+
+def _move(X: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    return xyz @ X[:3, :3].T + X[:3, 3]
+
+
+def _held_object(rng: np.random.Generator) -> np.ndarray:
+    """A mug-like object in G, 2 mm apart: a cylinder (radius 3 cm, axis along z_G, 3 cm off along
+    -x_G) from the fingers to 9 cm beyond them, and a handle bar on its far side; plus finger points."""
+    phi, z = np.meshgrid(np.linspace(0, 2 * np.pi, 95, endpoint=False), np.arange(0.0, 0.09, 0.002))
+    body = np.stack([-0.03 + 0.03 * np.cos(phi.ravel()), 0.03 * np.sin(phi.ravel()), z.ravel()], 1)
+    t, s = np.meshgrid(np.arange(0.0, 0.04, 0.002), np.linspace(0, 2 * np.pi, 8, endpoint=False))
+    handle = np.stack([-0.075 + 0.004 * np.cos(s.ravel()), 0.004 * np.sin(s.ravel()), 0.03 + t.ravel()], 1)
+    fingers = rng.uniform([-0.01, -0.01, -0.03], [0.01, 0.01, 0.015], (200, 3))
+    pts = np.concatenate([body, handle, fingers])
+    return pts + rng.normal(0.0, 2e-4, pts.shape)
+
+
+def _fixture(rng: np.random.Generator) -> np.ndarray:
+    """A fixture in the demonstrated G: a peg through the handle (along y_G), its post and a plate."""
+    g = np.arange(-0.05, 0.05, 0.002)
+    s = np.linspace(0, 2 * np.pi, 10, endpoint=False)
+    a, b = np.meshgrid(g, s)
+    peg = np.stack([-0.075 + 0.003 * np.cos(b.ravel()), a.ravel(), 0.05 + 0.003 * np.sin(b.ravel())], 1)
+    h = np.arange(0.05, 0.12, 0.002)
+    post = np.stack([-0.075 + 0 * h, -0.05 + 0 * h, h], 1)
+    u, v = np.meshgrid(np.arange(-0.12, 0.0, 0.003), np.arange(-0.07, -0.03, 0.003))
+    plate = np.stack([u.ravel(), v.ravel(), 0.12 + 0 * u.ravel()], 1)
+    pts = np.concatenate([peg, post, plate])
+    return pts + rng.normal(0.0, 2e-4, pts.shape)
+
+
+@dataclass
+class _Stage:
+    scene: PointCloud
+    grasp: PointCloud
+    X_WG: np.ndarray
+
+
+@dataclass
+class _Demo:
+    place: _Stage
+
+    def stage(self, name: str) -> _Stage:
+        assert name == "place"
+        return self.place
+
+
+def _cloud(xyz: np.ndarray, frame: str) -> PointCloud:
+    return PointCloud(xyz, np.full(xyz.shape, 0.5), frame)
+
+
+def _world():
+    """One demonstration, and a current episode with the object held turned 35 degrees about z_G
+    and 4 mm off, and the fixture moved: (arrangements, grasp_now, scene_now, the right release)."""
+    rng = np.random.default_rng(0)
+    obj, fix = _held_object(rng), _fixture(rng)
+    X_d = _pose([0.4, -0.3, 2.5], [0.4, 0.1, 0.3])
+    demo = _Demo(_Stage(_cloud(_move(X_d, fix), "W"), _cloud(obj, "G"), X_d))
+    arrangements = build_arrangements([demo])
+    T_true = _pose([0, 0, np.radians(35.0)], [0.004, -0.002, 0.0])  # demonstrated G -> current G
+    grasp_now = _move(T_true, _held_object(np.random.default_rng(1)))
+    D = _pose([1.0, 0.5, -0.7], [0.2, -0.3, 0.1])  # the current world's fixture, moved
+    scene_now = _move(D @ X_d, _fixture(np.random.default_rng(2)))
+    X_true = D @ X_d @ np.linalg.inv(T_true)
+    return arrangements, grasp_now, scene_now, X_true
+
+
+@pytest.fixture(scope="module")
+def world():
+    return _world()
+
+
+def _perturbed(X: np.ndarray, n: int, seed: int, shift: float, turn: float) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        w, v = rng.normal(size=3), rng.normal(size=3)
+        out.append(X @ _pose(turn * w / np.linalg.norm(w), shift * v / np.linalg.norm(v)))
+    return np.stack(out)
+
+
+def _errors(X: np.ndarray, Y: np.ndarray) -> tuple[float, float]:
+    c = (np.trace(X[:3, :3].T @ Y[:3, :3]) - 1.0) / 2.0
+    return float(np.linalg.norm(X[:3, 3] - Y[:3, 3])), float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def test_refinement_recovers_the_release_for_another_grasp(world) -> None:
+    arrangements, grasp, scene, X_true = world
+    X = _perturbed(X_true, 6, 1, shift=0.008, turn=np.radians(8.0))
+    assert min(_errors(x, X_true)[1] for x in X) > 7.9  # every candidate 8 degrees off
+    r = refine_releases(X, scene, grasp, arrangements)
+    errors = np.array([_errors(r.X_WG[k], X_true) for k in range(len(X))])
+    # within the bench's 1 cm and 5 degrees, most within 2.5 (the clouds are thinned to 4 mm voxels)
+    assert np.all(errors[:, 0] < 0.01) and np.all(errors[:, 1] < 4.0), errors
+    assert np.median(errors[:, 1]) < 2.5, errors
+    assert np.all(r.patch == 0) and np.all((r.shift > 0.003) & (r.shift < 0.03))
+    # both fits a few millimetres (the thinned clouds' spacing), a quarter of the worst (2 trim²)
+    assert np.all(r.residual < 0.5 * arrangements.config.trim ** 2), r.residual
+
+
+def test_refinement_is_bi_equivariant(world) -> None:
+    arrangements, grasp, scene, X_true = world
+    X = _perturbed(X_true, 3, 2, shift=0.006, turn=np.radians(6.0))
+    r = refine_releases(X, scene, grasp, arrangements)
+    D = _pose([-2.0, 0.3, 0.9], [0.5, 0.1, -0.4])  # the scene moved: the releases move with it
+    moved = refine_releases(D @ X, _move(D, scene), grasp, arrangements)
+    assert np.allclose(moved.X_WG, D @ r.X_WG, atol=1e-5)
+    assert np.allclose(moved.residual, r.residual, rtol=1e-6)
+    # the object held otherwise (turned by R in G): the releases turn by R⁻¹ (a quarter turn about
+    # z_G, which maps the voxel grid the grasp cloud is thinned on onto itself)
+    R = _pose([0, 0, np.pi / 2], [0.0, 0.0, 0.0])
+    turned = refine_releases(X @ np.linalg.inv(R), scene, _move(R, grasp), arrangements)
+    assert np.allclose(turned.X_WG, r.X_WG @ np.linalg.inv(R), atol=1e-6)
+    assert np.allclose(turned.residual, r.residual, rtol=1e-6)
+
+
+def test_untrusted_or_empty_fits_leave_the_candidate(world) -> None:
+    arrangements, grasp, scene, X_true = world
+    far = X_true @ _pose([0, 0, 0], [0.0, 0.0, -0.5])  # nothing near the held object there
+    X = np.stack([far, _perturbed(X_true, 1, 3, shift=0.008, turn=np.radians(8.0))[0]])
+    strict = DemoArrangements(arrangements.held, arrangements.held_offsets, arrangements.fixture,
+                              arrangements.fixture_offsets, ArrangementConfig(max_shift=0.001))
+    r = refine_releases(X, scene, grasp, strict)
+    assert np.array_equal(r.X_WG, X)  # the far one fits nothing, the other's correction is > 1 mm
+    assert np.all(r.residual == 2 * strict.config.trim ** 2) and np.all(r.patch == -1) and np.all(r.shift == 0)
+    fingers_only = grasp[grasp[:, 2] < 0.015]  # no held object: nothing to refine
+    assert np.array_equal(refine_releases(X, scene, fingers_only, arrangements).X_WG, X)
+    assert refine_releases(np.zeros((0, 4, 4)), scene, grasp, arrangements).X_WG.shape == (0, 4, 4)
+
+
+def test_arrangements_round_trip_and_bad_input(world) -> None:
+    arrangements, grasp, scene, _ = world
+    state = arrangements.state()
+    assert is_arrangements_state(state) and not is_arrangements_state({"points": torch.zeros(1, 3)})
+    back = DemoArrangements.from_state(state)
+    assert len(back) == 1 and back.config == arrangements.config
+    assert np.allclose(back.held, arrangements.held, atol=1e-7)
+    assert np.array_equal(back.fixture_offsets, arrangements.fixture_offsets)
+    cfg = arrangements.config
+    assert np.all(arrangements.held_points(0)[:, 2] > cfg.held_margin + cfg.held_slack)  # fingers left out
+    assert len(arrangements.held_points(0)) <= cfg.max_points and len(arrangements.fixture_points(0)) <= cfg.max_points
+    assert np.all(held_points(grasp, cfg)[:, 2] > cfg.held_margin)
+    with pytest.raises(ValueError, match="arrangements need the keys"):
+        DemoArrangements.from_state({"held": torch.zeros(3, 3)})
+    with pytest.raises(ValueError, match="2 held objects but 1 fixtures"):
+        DemoArrangements(np.zeros((4, 3)), np.array([0, 2, 4]), np.zeros((2, 3)), np.array([0, 2]))
+    with pytest.raises(ValueError, match="held_offsets must run"):
+        DemoArrangements(np.zeros((4, 3)), np.array([0, 5]), np.zeros((2, 3)), np.array([0, 2]))
+    with pytest.raises(ValueError, match="ArrangementConfig.trim"):
+        ArrangementConfig(trim=0.0)
+    with pytest.raises(ValueError, match="ArrangementConfig.turns"):
+        ArrangementConfig(turns=0)
+    far = _Demo(_Stage(_cloud(scene + [5.0, 0.0, 0.0], "W"), _cloud(grasp, "G"), np.eye(4)))
+    with pytest.raises(ValueError, match="none of 1 demonstrations"):
+        build_arrangements([far])
+
+
+def test_training_stores_arrangements_and_propose_refines(tmp_path) -> None:
+    from _tiny import TINY
+
+    from manip_system.learning.checkpoint import load_checkpoint
+    from manip_system.learning.dataset import synthetic_demo
+    from manip_system.learning.pose_model import PoseModel
+    from manip_system.learning.train import TrainConfig, train
+
+    torch.set_num_threads(1)
+    demos = [synthetic_demo(i, task="mug_on_hanger", n_scene=3000, n_grasp=300) for i in range(2)]
+    path = tmp_path / "place.pt"
+    cfg = TrainConfig(model=TINY, steps=3, checkpoint_every=1000, threads=1, seed=0)
+    assert train(demos, "place", path, cfg, progress=False)["patches"] == 2
+    assert is_arrangements_state(load_checkpoint(path).patches)
+    pm = PoseModel.load(path)
+    assert isinstance(pm.patches, DemoArrangements) and pm.info["patches"] == 2
+    s = demos[0].place
+    refined = pm.propose(s.scene, s.grasp, num_samples=5, seed=0)
+    plain = pm.with_refinement(False).propose(s.scene, s.grasp, num_samples=5, seed=0)
+    assert sorted(refined.info["index"]) == sorted(plain.info["index"])  # the same samples, re-ranked
+    assert np.all(np.diff(refined.scores) <= 0) and np.all(refined.scores <= 0)
+    moved = np.asarray(refined.info["refine_shift_m"])
+    assert np.all((moved >= 0) & (moved <= pm.patches.config.max_shift)) and "refine_seconds" in refined.info
+    # a refined candidate holds the object where a demonstration's arrangement puts it
+    assert np.any(np.asarray(refined.info["refine_patch"]) >= 0)
