@@ -49,6 +49,8 @@ _CONFIG_ORDER = ("held_margin", "held_slack", "fixture_radius", "trim", "coarse_
 #: Alignment steps from every start before the best few (``_KEEP`` starting turns of a registration,
 #: ``keep`` demonstrations of a candidate) go on to the end.
 _SCREEN_STEPS, _KEEP = 4, 3
+#: A registration's starts are screened on every ``_SCREEN_STRIDE``-th point.
+_SCREEN_STRIDE = 3
 
 
 @dataclass(frozen=True)
@@ -86,7 +88,7 @@ class ArrangementConfig:
     fixture_radius: float = 0.06
     trim: float = 0.008
     coarse_trim: float = 0.025
-    iterations: int = 30
+    iterations: int = 20
     min_points: int = 30
     max_shift: float = 0.08
     max_turn: float = 0.8
@@ -354,18 +356,22 @@ def register_held(held_d: np.ndarray, held_now: np.ndarray, cfg: ArrangementConf
     about z_G (centroid onto centroid). The current points beyond twice ``held_slack`` past the
     cut must be matched as well as the demonstration's: so the object's far end (a bottle's base)
     pins how deep it is held."""
-    tree, src_tree = cKDTree(held_now), cKDTree(held_d)
+    tree = cKDTree(held_now)
     back = held_now[held_now[:, 2] > cfg.held_margin + 2 * cfg.held_slack]
+    weights = np.ones(len(held_d)) if weights is None else np.asarray(weights, dtype=np.float64)
     T = np.tile(np.eye(4), (cfg.turns, 1, 1))
     T[:, :3, :3] = _rot_z(np.arange(cfg.turns) * (2 * np.pi / cfg.turns))
     T[:, :3, 3] = held_now.mean(axis=0) - T[:, :3, :3] @ held_d.mean(axis=0)
-    kw = dict(src_tree=src_tree, back=back, weights=weights, min_points=cfg.min_points)
-    T, r = _align(held_d, tree, T, _schedule(cfg, _SCREEN_STEPS), **kw)
+    # every start screened on a third of the points, the best few aligned to the end on all
+    s = slice(None, None, _SCREEN_STRIDE)
+    T, r = _align(held_d[s], tree, T, _schedule(cfg, _SCREEN_STEPS), src_tree=cKDTree(held_d[s]), back=back[s],
+                  weights=weights[s], min_points=max(1, cfg.min_points // _SCREEN_STRIDE))
     keep = np.argsort(r, kind="stable")[:_KEEP]
     keep = keep[np.isfinite(r[keep])]
     if len(keep) == 0:
         return np.eye(4), np.inf
-    T, r = _align(held_d, tree, T[keep], _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS), **kw)
+    T, r = _align(held_d, tree, T[keep], _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS),
+                  src_tree=cKDTree(held_d), back=back, weights=weights, min_points=cfg.min_points)
     best = int(np.argmin(r))
     return T[best], float(r[best])
 

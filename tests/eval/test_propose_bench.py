@@ -45,12 +45,13 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("task, raw_ok, raw_deg, stack_deg, stack_m", [
-    # place: the model's best bottle release is within tolerance but 3.9 degrees off; seated on the tray's
-    # floor, within 1.5
-    ("bottle_on_tray", True, 3.85, 1.5, 0.005),
-    # the model's best mug release misses, 1.0 cm and 5.7 degrees off the nearest release that hangs
-    # (1.1 cm and 6.2 degrees off the nearest of the four exact ones); threaded on the peg, a hit
-    ("mug_on_hanger", False, 5.70, 4.0, 0.008),
+    # place: the model's best bottle release, refined on the demonstrations' arrangements, is 0.5
+    # degrees off (3.9 as sampled); the stack's, from the unrefined pool seated on the tray's floor, 0.9
+    ("bottle_on_tray", True, 0.47, 1.5, 0.005),
+    # the model's best mug release, refined, 0.06 cm and 1.2 degrees off the nearest release that hangs
+    # and a hit against the exact ones too (as sampled it missed by 1.0 cm and 5.7 degrees); the
+    # stack's, from the unrefined pool threaded on the peg, a hit as well
+    ("mug_on_hanger", True, 1.20, 4.0, 0.008),
 ])
 def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, task: str, raw_ok: bool,
                                                                 raw_deg: float, stack_deg: float,
@@ -70,9 +71,9 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     assert row.split(" | ")[3:5] == [f"{place['top1']:.2f}", f"{place['top10_coverage']:.2f}"]
     assert row.split(" | ")[6] == "1.00"  # as the stack tries it
     if task == "mug_on_hanger":  # also judged against the exact releases alone, and the family recorded
-        assert place["top1_exact_release"] == 0.0 and place["stack_top1_exact_release"] == 1.0
+        assert place["top1_exact_release"] == 1.0 and place["stack_top1_exact_release"] == 1.0
         assert report["mug_releases"] == {"slide_m": [-0.005, 0.02], "swing_deg": pytest.approx(20.0)}
-        assert row.endswith("| 0.00 / 1.00 |") and "slid -0.5 to +2.0 cm along the peg" in table[-1]
+        assert row.endswith("| 1.00 / 1.00 |") and "slid -0.5 to +2.0 cm along the peg" in table[-1]
     else:
         assert "top1_exact_release" not in place and "mug_releases" not in report
     assert place["stack_top1_angle_error_median_deg"] < stack_deg
@@ -80,6 +81,7 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     config = report["stack"]["config"]
     assert report["stack"]["proposal_pool"] == 30 and report["stack"]["floor_z"] == 0.0
     assert report["stack"]["pick_refinement"] == {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}[task]
+    assert report["stack"]["place_refinement"] == "off"
     assert config["place_seat"] is (task == "bottle_on_tray") and config["place_thread_hole"] is (task != "bottle_on_tray")
 
 

@@ -206,5 +206,14 @@ def test_training_stores_arrangements_and_propose_refines(tmp_path) -> None:
     assert np.all(np.diff(refined.scores) <= 0) and np.all(refined.scores <= 0)
     moved = np.asarray(refined.info["refine_shift_m"])
     assert np.all((moved >= 0) & (moved <= pm.patches.config.max_shift)) and "refine_seconds" in refined.info
-    # a refined candidate holds the object where a demonstration's arrangement puts it
-    assert np.any(np.asarray(refined.info["refine_patch"]) >= 0)
+    # a demonstrated release, perturbed, comes back to it through the stored arrangements
+    from manip_system.core.types import PoseProposals
+    from manip_system.learning.pose_model import refined_proposals
+
+    X = _perturbed(s.X_WG, 3, 4, shift=0.006, turn=np.radians(6.0))
+    props = PoseProposals(X_WG=X, scores=np.zeros(3), stage="place", info={})
+    back = refined_proposals(props, s.scene.xyz, pm.patches, grasp_xyz_G=s.grasp.xyz)
+    dp, da = _errors(back.X_WG[0], s.X_WG)
+    assert dp < 0.003 and da < 2.0 and back.info["refine_patch"][0] in (0, 1), (dp, da)
+    with pytest.raises(ValueError, match="needs the grasp cloud"):
+        refined_proposals(props, s.scene.xyz, pm.patches)
