@@ -82,9 +82,15 @@ _REFINE_HELP = ("pick proposals refined on the demonstrations' scene patches (pi
                 "(mug_on_hanger: alternate, bottle_on_tray: off)")
 
 
+_REFINE_PLACES_HELP = ("place proposals refined on the demonstrations' arrangements of held object and fixture "
+                       "(place checkpoints holding them): 'ranked' (what the bare flag means), 'alternate' or "
+                       "'off', as --refine-picks; without the flag, the task's default (off for both tasks)")
+
+
 def _check_refine(args: argparse.Namespace) -> None:
-    if args.scripted and args.refine_picks is not None:
-        raise CliError("--refine-picks needs the learned policy (drop --scripted)")
+    for flag in ("refine_picks", "refine_places"):
+        if args.scripted and getattr(args, flag) is not None:
+            raise CliError(f"--{flag.replace('_', '-')} needs the learned policy (drop --scripted)")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -103,7 +109,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         run = _load("manip_system.systems.full_stack:run_learned_episode")
         result = run(args.task, args.seed, split=args.split, checkpoints=args.checkpoints,
                      meshcat=meshcat, record=args.record, object_file=args.object_file,
-                     refine_picks=args.refine_picks)
+                     refine_picks=args.refine_picks, refine_places=args.refine_places)
     _print_result(result, args.json)
     return 0 if result.get("success") else 1
 
@@ -190,7 +196,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     evaluate = _load("manip_system.eval.runner:evaluate")
     report = evaluate(args.task, args.split, args.episodes, args.out, workers=args.workers, seed=args.seed,
                       scripted=args.scripted, checkpoints=args.checkpoints, object_file=args.object_file,
-                      refine_picks=args.refine_picks,
+                      refine_picks=args.refine_picks, refine_places=args.refine_places,
                       progress=not args.json)
     if args.json:
         print(json.dumps(report["summary"], default=float))
@@ -220,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scripted", action="store_true", help="ground-truth scripted grasp and place")
     run.add_argument("--checkpoints", metavar="DIR", help="folder of {task}_{pick,place}.pt (default: models/checkpoints)")
     run.add_argument("--refine-picks", nargs="?", const="ranked", choices=("ranked", "alternate", "off"), help=_REFINE_HELP)
+    run.add_argument("--refine-places", nargs="?", const="ranked", choices=("ranked", "alternate", "off"),
+                     help=_REFINE_PLACES_HELP)
     run.add_argument("--meshcat", action="store_true", help="show the episode in Meshcat (localhost)")
     run.add_argument("--record", metavar="FILE.html", help="write a standalone Meshcat recording")
     run.add_argument("--object-file", metavar="PATH",
@@ -280,6 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scripted", action="store_true", help="evaluate the ground-truth scripted policy")
     ev.add_argument("--checkpoints", metavar="DIR", help="learned policy checkpoints (default: shipped)")
     ev.add_argument("--refine-picks", nargs="?", const="ranked", choices=("ranked", "alternate", "off"), help=_REFINE_HELP)
+    ev.add_argument("--refine-places", nargs="?", const="ranked", choices=("ranked", "alternate", "off"),
+                    help=_REFINE_PLACES_HELP)
     ev.add_argument("--object-file", metavar="PATH",
                     help="SDF/URDF/OBJ model that replaces the task's mug or bottle (learned policy only)")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -307,7 +307,11 @@ class _StackView:
     centring uses the planner of a station of ``task``, built on first use)."""
 
     def __init__(self, task: str, num_candidates: int) -> None:
-        from manip_system.systems.full_stack import default_supervisor_config, pick_refinement, place_refinement
+        from manip_system.systems.full_stack import (
+            default_supervisor_config,
+            pick_refinement,
+            place_refinement,
+        )
 
         self.task = task
         self.pick_refinement = pick_refinement(task, None)

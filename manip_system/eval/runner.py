@@ -47,7 +47,8 @@ def _episode(job: dict) -> dict:
             from manip_system.systems.full_stack import run_learned_episode
 
             out = run_learned_episode(job["task"], job["seed"], split=job["split"], checkpoints=job["checkpoints"],
-                                      object_file=job.get("object_file"), refine_picks=job.get("refine_picks"))
+                                      object_file=job.get("object_file"), refine_picks=job.get("refine_picks"),
+                                      refine_places=job.get("refine_places"))
     except Exception as e:  # one broken episode must not end the evaluation
         out = {"success": False, "pick_success": False, "place_success": False, "outcome": "ERROR",
                "reason": f"{type(e).__name__}: {e}", "timings": {}}
@@ -55,6 +56,7 @@ def _episode(job: dict) -> dict:
     out["object_file"] = job.get("object_file")
     if not job["scripted"]:
         out["refine_picks_requested"] = job.get("refine_picks")
+        out["refine_places_requested"] = job.get("refine_places")
     out["wall_seconds"] = time.perf_counter() - t0
     return out
 
@@ -142,6 +144,7 @@ def evaluate(
     checkpoints: str | None = None,
     object_file: str | Path | None = None,
     refine_picks: bool | str | None = None,
+    refine_places: bool | str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``task`` on ``split`` (scene seeds ``seed .. seed+episodes-1``).
@@ -154,6 +157,8 @@ def evaluate(
         refine_picks: refine the pick proposals on the demonstrations' scene patches
             (``run_learned_episode``; None: the task's default). Each episode records the mode it
             asked for (``refine_picks_requested``), and resuming a folder with another is refused.
+        refine_places: the same for the place proposals, on the demonstrations' arrangements
+            (``refine_places_requested``; None: the task's default).
 
     Returns:
         The ``results.json`` content.
@@ -162,7 +167,7 @@ def evaluate(
         FileNotFoundError: ``object_file`` does not exist.
         ValueError: bad arguments; ``object_file`` unreadable, or given with ``scripted`` (the
             scripted policy grasps the procedural mug's rim and bottle's cap); ``out_dir`` holds
-            episodes of another object file or pick refinement.
+            episodes of another object file, pick or place refinement.
     """
     from tqdm import tqdm
 
@@ -179,11 +184,11 @@ def evaluate(
         from manip_system.sim.tasks import check_object_file
 
         object_file = str(check_object_file(object_file))
-    requested = None
+    requested = {}
     if not scripted:
-        from manip_system.systems.full_stack import pick_refinement
+        from manip_system.systems.full_stack import pick_refinement, place_refinement
 
-        requested = pick_refinement(task, refine_picks)
+        requested = {"picks": pick_refinement(task, refine_picks), "places": place_refinement(task, refine_places)}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
@@ -195,14 +200,18 @@ def evaluate(
                 if e.get("object_file") != object_file:
                     raise ValueError(f"{log} holds episodes with object file {e.get('object_file')!r}, "
                                      f"not {object_file!r}: use another --out folder")
-                had = e.get("refine_picks_requested", e.get("refine_picks"))
-                if requested is not None and had is not None and had != requested:
-                    raise ValueError(f"{log} holds episodes whose picks were refined {had!r}, not {requested!r}: "
-                                     f"use another --out folder, or --refine-picks {had}")
+                for what, mode in requested.items():
+                    had = e.get(f"refine_{what}_requested", e.get(f"refine_{what}"))
+                    if what == "places" and had is None:
+                        had = "off"  # episodes from before place refinement existed
+                    if had is not None and had != mode:
+                        raise ValueError(f"{log} holds episodes whose {what} were refined {had!r}, not {mode!r}: "
+                                         f"use another --out folder, or --refine-{what} {had}")
                 done[e["seed"]] = e
     seeds = [seed + i for i in range(episodes)]
     jobs = [{"task": task, "split": split, "seed": s, "scripted": scripted, "checkpoints": checkpoints,
-             "object_file": object_file, "refine_picks": requested} for s in seeds if s not in done]
+             "object_file": object_file, "refine_picks": requested.get("picks"),
+             "refine_places": requested.get("places")} for s in seeds if s not in done]
     bar = tqdm(total=episodes, initial=episodes - len(jobs), desc=f"eval {task}/{split}", unit="ep",
                disable=not progress)
     with log.open("a") as f:

@@ -19,10 +19,13 @@ classes, no code). Its top-level dict (format ``manip_system.PoseCheckpoint`` ve
   (:meth:`~manip_system.learning.templates.DemoTemplates.state`: ``points``, ``weights``,
   ``descriptors``, ``time``), which the ranking's template-energy bonus uses; a file without them
   loads and ranks without that bonus;
-- ``patches`` and ``patches_fingerprint`` (optional, pick models): the demonstrations' local scene
-  patches (:meth:`~manip_system.learning.refine.DemoPatches.state`: ``points``, ``offsets``,
-  ``config``) that proposals are refined and ranked on, and the fingerprint of the demonstrations
-  they were cut from (the training ones, or a recollection of them); a file without them proposes
+- ``patches`` and ``patches_fingerprint`` (optional): the demonstrations' geometry that proposals
+  are refined and ranked on, for a pick model their local scene patches
+  (:meth:`~manip_system.learning.refine.DemoPatches.state`: ``points``, ``offsets``, ``config``),
+  for a place model their arrangements of held object and fixture
+  (:meth:`~manip_system.learning.arrangements.DemoArrangements.state`: ``held``, ``held_offsets``,
+  ``fixture``, ``fixture_offsets``, ``config``), and the fingerprint of the demonstrations they
+  were cut from (the training ones, or a recollection of them); a file without them proposes
   unrefined.
 """
 
@@ -55,7 +58,7 @@ class Checkpoint:
         losses: ``[step]`` per-step training losses (float64).
         train_state: JSON-ready extras (``ema_loss``, ``wall_s``).
         templates: demonstration templates as plain tensors, or None.
-        patches: demonstration scene patches as plain tensors, or None.
+        patches: demonstration scene patches (pick) or arrangements (place) as plain tensors, or None.
         patches_fingerprint: fingerprint of the demonstrations the patches come from, or None.
     """
 

@@ -97,7 +97,8 @@ def test_resuming_with_another_pick_refinement_is_refused(tmp_path: Path, monkey
         jobs.append(job)
         return {"seed": job["seed"], "split": job["split"], "task": job["task"], "success": True,
                 "pick_success": True, "place_success": True, "reason": "r", "timings": {"total": 1.0},
-                "refine_picks": job["refine_picks"], "refine_picks_requested": job["refine_picks"]}
+                "refine_picks": job["refine_picks"], "refine_picks_requested": job["refine_picks"],
+                "refine_places_requested": job["refine_places"]}
 
     monkeypatch.setattr(runner, "_episode", fake)
     runner.evaluate("mug_on_hanger", "default", 2, tmp_path / "a", progress=False)
@@ -114,4 +115,12 @@ def test_resuming_with_another_pick_refinement_is_refused(tmp_path: Path, monkey
     with pytest.raises(ValueError, match="--refine-picks off"):
         runner.evaluate("mug_on_hanger", "default", 2, old, progress=False)
     runner.evaluate("bottle_on_tray", "default", 1, tmp_path / "c", refine_picks=True, progress=False)
-    assert jobs[-1]["refine_picks"] == "ranked"
+    assert jobs[-1]["refine_picks"] == "ranked" and jobs[-1]["refine_places"] == "off"  # the default
+    # The place refinement likewise; episodes that recorded none ran before it existed: off.
+    runner.evaluate("bottle_on_tray", "default", 1, tmp_path / "d", refine_places=True, progress=False)
+    assert jobs[-1]["refine_places"] == "ranked"
+    with pytest.raises(ValueError, match="places were refined 'ranked', not 'off': use another --out folder, "
+                                         "or --refine-places ranked"):
+        runner.evaluate("bottle_on_tray", "default", 2, tmp_path / "d", progress=False)
+    with pytest.raises(ValueError, match="places were refined 'off', not 'ranked'"):
+        runner.evaluate("mug_on_hanger", "default", 2, old, refine_picks="off", refine_places=True, progress=False)
