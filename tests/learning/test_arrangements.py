@@ -183,7 +183,7 @@ def test_arrangements_round_trip_and_bad_input(world) -> None:
         build_arrangements([far])
 
 
-def test_training_stores_arrangements_and_propose_refines(tmp_path) -> None:
+def test_training_stores_arrangements_and_propose_refines(tmp_path, capsys) -> None:
     from _tiny import TINY
 
     from manip_system.learning.checkpoint import load_checkpoint
@@ -217,3 +217,13 @@ def test_training_stores_arrangements_and_propose_refines(tmp_path) -> None:
     assert dp < 0.003 and da < 2.0 and back.info["refine_patch"][0] in (0, 1), (dp, da)
     with pytest.raises(ValueError, match="needs the grasp cloud"):
         refined_proposals(props, s.scene.xyz, pm.patches)
+    # the CLI stores them again (as it stores a pick model's patches)
+    from manip_system.cli import main
+    from manip_system.learning.dataset import save_demo
+
+    folder = tmp_path / "demos"
+    folder.mkdir()
+    for i, d in enumerate(demos):
+        save_demo(folder / f"demo_{i:04d}.npz", d)
+    assert main(["patches", "--checkpoint", str(path), "--demos", str(folder)]) == 0
+    assert "2 demonstration arrangements (held object and fixture) stored" in capsys.readouterr().out
