@@ -101,7 +101,7 @@ def test_results_record_the_object_file(box_obj: Path, tmp_path: Path, monkeypat
 
     calls = []
 
-    def fake_episode(task, seed, *, split, checkpoints, object_file, refine_picks):
+    def fake_episode(task, seed, *, split, checkpoints, object_file, refine_picks, refine_places):
         calls.append(object_file)
         return {"success": True, "pick_success": True, "place_success": True, "outcome": "SUCCESS",
                 "reason": "success", "timings": {"total": 1.0}}
