@@ -32,14 +32,14 @@ Numpy and scipy only; the arrangements travel in the checkpoint (:meth:`DemoArra
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
 from manip_system.core.config import require_positive
-from manip_system.learning.refine import Refined, to_G, voxel_thin
+from manip_system.learning.refine import Refined, config_from_state, config_tensor, to_G, voxel_thin
 
 _KEYS = ("held", "held_offsets", "fixture", "fixture_offsets", "config")
 _INT_FIELDS = ("iterations", "min_points", "turns", "max_points", "keep")
@@ -167,31 +167,24 @@ class DemoArrangements:
 
     def state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for a checkpoint (see :meth:`from_state`)."""
-        cfg = asdict(self.config)
         return {
             "held": torch.as_tensor(self.held, dtype=torch.float32),
             "held_offsets": torch.as_tensor(self.held_offsets, dtype=torch.int64),
             "fixture": torch.as_tensor(self.fixture, dtype=torch.float32),
             "fixture_offsets": torch.as_tensor(self.fixture_offsets, dtype=torch.int64),
-            "config": torch.tensor([float(cfg[k]) for k in _CONFIG_ORDER], dtype=torch.float64),
+            "config": config_tensor(self.config, _CONFIG_ORDER),
         }
 
     @classmethod
     def from_state(cls, state: dict) -> DemoArrangements:
         """Rebuild from :meth:`state`; a ValueError names what is missing or malformed."""
-        if not isinstance(state, dict) or any(k not in state for k in _KEYS):
-            have = sorted(state) if isinstance(state, dict) else type(state).__name__
-            raise ValueError(f"arrangements need the keys {list(_KEYS)}, got {have}")
-        values = [float(v) for v in torch.as_tensor(state["config"]).reshape(-1).tolist()]
-        if len(values) != len(_CONFIG_ORDER):
-            raise ValueError(f"arrangements config needs {len(_CONFIG_ORDER)} values, got {len(values)}")
-        kw = {k: (int(v) if k in _INT_FIELDS else v) for k, v in zip(_CONFIG_ORDER, values)}
+        config = config_from_state(state, _KEYS, "arrangements", ArrangementConfig, _CONFIG_ORDER, _INT_FIELDS)
         return cls(
             held=torch.as_tensor(state["held"]).double().numpy(),
             held_offsets=torch.as_tensor(state["held_offsets"]).numpy(),
             fixture=torch.as_tensor(state["fixture"]).double().numpy(),
             fixture_offsets=torch.as_tensor(state["fixture_offsets"]).numpy(),
-            config=ArrangementConfig(**kw),
+            config=config,
         )
 
 

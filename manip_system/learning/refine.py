@@ -96,28 +96,41 @@ class DemoPatches:
 
     def state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for a checkpoint (see :meth:`from_state`)."""
-        cfg = asdict(self.config)
         return {
             "points": torch.as_tensor(self.points, dtype=torch.float32),
             "offsets": torch.as_tensor(self.offsets, dtype=torch.int64),
-            "config": torch.tensor([float(cfg[k]) for k in _CONFIG_ORDER], dtype=torch.float64),
+            "config": config_tensor(self.config, _CONFIG_ORDER),
         }
 
     @classmethod
     def from_state(cls, state: dict) -> DemoPatches:
         """Rebuild from :meth:`state`; a ValueError names what is missing or malformed."""
-        if not isinstance(state, dict) or any(k not in state for k in _KEYS):
-            have = sorted(state) if isinstance(state, dict) else type(state).__name__
-            raise ValueError(f"patches need the keys {list(_KEYS)}, got {have}")
-        values = [float(v) for v in torch.as_tensor(state["config"]).reshape(-1).tolist()]
-        if len(values) != len(_CONFIG_ORDER):
-            raise ValueError(f"patches config needs {len(_CONFIG_ORDER)} values, got {len(values)}")
-        kw = {k: (int(v) if k in ("iterations", "min_points") else v) for k, v in zip(_CONFIG_ORDER, values)}
+        config = config_from_state(state, _KEYS, "patches", PatchConfig, _CONFIG_ORDER, ("iterations", "min_points"))
         return cls(
             points=torch.as_tensor(state["points"]).double().numpy(),
             offsets=torch.as_tensor(state["offsets"]).numpy(),
-            config=PatchConfig(**kw),
+            config=config,
         )
+
+
+def config_tensor(config, order: tuple[str, ...]) -> torch.Tensor:
+    """A flat dataclass ``config`` as ``[len(order)]`` float64, its fields in ``order`` (for a checkpoint)."""
+    cfg = asdict(config)
+    return torch.tensor([float(cfg[k]) for k in order], dtype=torch.float64)
+
+
+def config_from_state(state: object, keys: tuple[str, ...], what: str, cls, order: tuple[str, ...],
+                      int_fields: tuple[str, ...]):
+    """Check that ``state`` (a checkpoint's dict for ``what``) has ``keys`` and rebuild its
+    ``cls`` config from ``state["config"]`` (see :func:`config_tensor`); a ValueError names what
+    is missing or malformed."""
+    if not isinstance(state, dict) or any(k not in state for k in keys):
+        have = sorted(state) if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f"{what} need the keys {list(keys)}, got {have}")
+    values = [float(v) for v in torch.as_tensor(state["config"]).reshape(-1).tolist()]
+    if len(values) != len(order):
+        raise ValueError(f"{what} config needs {len(order)} values, got {len(values)}")
+    return cls(**{k: (int(v) if k in int_fields else v) for k, v in zip(order, values)})
 
 
 #: Alignment steps against every patch before the ``_KEEP`` best-fitting ones are aligned to the end.
