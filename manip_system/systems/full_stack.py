@@ -514,7 +514,8 @@ DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}
 #: models refine their releases on the demonstrations' arrangements (learning/arrangements.py,
 #: which took the offline top-1 to the targets on default scenes), but the stack seats bottle
 #: releases and threads mug releases on the peg itself: with refined ones the mug's all combined
-#: placed 42 of 50 (`--refine-places`, at 8a0ed2f), against 44 of 50 unrefined on another machine.
+#: placed 42 of 50 (`--refine-places`, at 8a0ed2f) and the bottle's 41 of 50, against 44 and 44 of 50
+#: unrefined on another machine.
 DEFAULT_REFINE_PLACES = {"mug_on_hanger": "off", "bottle_on_tray": "off"}
 
 
