@@ -68,7 +68,8 @@ class ArrangementConfig:
         trim: point pairs farther apart than this are left out of the fine alignment steps; the
             residual caps each point's distance here [m].
         coarse_trim: the same for the first, coarse steps [m].
-        iterations: most alignment steps per stage (it stops earlier once a step moves < 1e-5).
+        iterations: most alignment steps of a registration or fixture alignment, the first third
+            coarse (it stops earlier once no start moves by 1e-6 and no finer cut-off is to come).
         min_points: fewest points (and pairs) an alignment needs.
         max_shift, max_turn: largest trusted correction of a candidate [m], [rad].
         voxel: arrangements are thinned to one point per voxel of this size [m] (0: not thinned).
