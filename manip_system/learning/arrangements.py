@@ -33,6 +33,7 @@ Numpy and scipy only; the arrangements travel in the checkpoint (:meth:`DemoArra
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -166,6 +167,18 @@ class DemoArrangements:
         """``[N_d, 3]`` fixture points of demonstration ``d`` in G_d."""
         return self.fixture[self.fixture_offsets[d]:self.fixture_offsets[d + 1]]
 
+    @cached_property
+    def contact_weights(self) -> list[np.ndarray]:
+        """Per demonstration, ``[M_d]`` registration weights of its held points: 1 within
+        ``contact_radius`` of its fixture (the part that meets it: a mug's handle, a bottle's base),
+        ``far_weight`` elsewhere. Where the object meets the fixture decides the release; the rest
+        of an instance of another size would pull that part off. Computed once per instance."""
+        out = []
+        for d in range(len(self)):
+            dist, _ = cKDTree(self.fixture_points(d)).query(self.held_points(d))
+            out.append(np.where(dist < self.config.contact_radius, 1.0, self.config.far_weight))
+        return out
+
     def state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for a checkpoint (see :meth:`from_state`)."""
         return {
@@ -240,16 +253,6 @@ def build_arrangements(demos, config: ArrangementConfig | None = None) -> DemoAr
     h, ho = _ragged(held)
     f, fo = _ragged(fixture)
     return DemoArrangements(h, ho, f, fo, config)
-
-
-def contact_weights(arrangements: DemoArrangements, d: int) -> np.ndarray:
-    """``[M_d]`` registration weights of demonstration ``d``'s held points: 1 within
-    ``contact_radius`` of its fixture (the part that meets it: a mug's handle, a bottle's base),
-    ``far_weight`` elsewhere. Where the object meets the fixture decides the release; the rest of
-    an instance of another size would pull that part off."""
-    cfg = arrangements.config
-    dist, _ = cKDTree(arrangements.fixture_points(d)).query(arrangements.held_points(d))
-    return np.where(dist < cfg.contact_radius, 1.0, cfg.far_weight)
 
 
 def _kabsch_batch(A: np.ndarray, B: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -344,13 +347,13 @@ def _rot_z(a: np.ndarray) -> np.ndarray:
 
 
 def register_held(held_d: np.ndarray, held_now: np.ndarray, cfg: ArrangementConfig,
-                  weights: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+                  weights: np.ndarray | None = None, *, tree: cKDTree | None = None) -> tuple[np.ndarray, float]:
     """``T`` [4, 4] in G taking a demonstration's held-object points onto the current ones, and the
     fit's residual [m²]: the best of symmetric trimmed ICP runs started from ``cfg.turns`` turns
     about z_G (centroid onto centroid). The current points beyond twice ``held_slack`` past the
     cut must be matched as well as the demonstration's: so the object's far end (a bottle's base)
-    pins how deep it is held."""
-    tree = cKDTree(held_now)
+    pins how deep it is held. ``tree``: a tree of ``held_now``, to share between registrations."""
+    tree = cKDTree(held_now) if tree is None else tree
     back = held_now[held_now[:, 2] > cfg.held_margin + 2 * cfg.held_slack]
     weights = np.ones(len(held_d)) if weights is None else np.asarray(weights, dtype=np.float64)
     T = np.tile(np.eye(4), (cfg.turns, 1, 1))
@@ -393,7 +396,8 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     held_now = held_points(grasp_xyz_G, cfg)
     if K == 0 or len(scene) < cfg.min_points or len(held_now) < cfg.min_points:
         return Refined(X, residual, best_demo, shift, turn)
-    regs = [register_held(arrangements.held_points(d), held_now, cfg, contact_weights(arrangements, d))
+    held_tree = cKDTree(held_now)
+    regs = [register_held(arrangements.held_points(d), held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
             for d in range(len(arrangements))]
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
     if not demos:

@@ -159,6 +159,7 @@ class Refined:
 
 
 def to_G(X_WG: np.ndarray, xyz_W: np.ndarray) -> np.ndarray:
+    """The points ``xyz_W [N, 3]`` expressed in the frame G at ``X_WG``."""
     R, p = X_WG[:3, :3], X_WG[:3, 3]
     return (xyz_W - p) @ R
 
@@ -196,7 +197,7 @@ def build_patches(demos, stage: str, config: PatchConfig | None = None) -> DemoP
     return DemoPatches(np.concatenate(parts), offsets, config)
 
 
-def kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+def _kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """The rigid ``[4, 4]`` Δ minimising ``Σ |Δ·a_i − b_i|²``."""
     ca, cb = A.mean(axis=0), B.mean(axis=0)
     U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
@@ -220,7 +221,7 @@ def _fit(q0: np.ndarray, tree: cKDTree, target: np.ndarray, cfg: PatchConfig, T:
         pair = np.isfinite(dist)
         if pair.sum() < cfg.min_points:
             return T, np.inf
-        step = kabsch(q[near][pair], target[idx[pair]])
+        step = _kabsch(q[near][pair], target[idx[pair]])
         T = step @ T
         if np.linalg.norm(step[:3, 3]) < 1e-5 and np.trace(step[:3, :3]) > 3.0 - 1e-7:
             break

@@ -418,11 +418,10 @@ def train(
     write(cfg.steps)
     num_templates = attach_templates(out_path, demos)
     num_patches = 0
-    if stage in PATCH_STAGES:
-        try:
-            num_patches = attach_patches(out_path, demos)
-        except ValueError as e:  # demonstrations too sparse around their poses: propose unrefined
-            warnings.warn(f"{out_path}: no refinement geometry stored ({e})", stacklevel=2)
+    try:
+        num_patches = attach_patches(out_path, demos)
+    except ValueError as e:  # demonstrations too sparse around their poses: propose unrefined
+        warnings.warn(f"{out_path}: no refinement geometry stored ({e})", stacklevel=2)
     wall = time.perf_counter() - t0
     done = cfg.steps - start
     return {
@@ -490,13 +489,6 @@ def attach_templates(path: str | Path, demos: Sequence[Demo]) -> int:
     ckpt.templates = templates.state()
     save_checkpoint(path, ckpt)
     return len(templates)
-
-
-#: Stages whose proposals are refined on the demonstrations' own geometry: a pick on the scene
-#: patches around its grasps (:mod:`.refine`), a release on the arrangements of held object and
-#: fixture (:mod:`.arrangements`: where the object is held decides the release, which the patch
-#: around G alone does not show).
-PATCH_STAGES = ("pick", "place")
 
 
 def attach_patches(path: str | Path, demos: Sequence[Demo], *, other_demos: bool = False,
