@@ -13,9 +13,7 @@ with q_i the scene points within ``radius`` of G (in G) and t the patch, iterate
 (Kabsch each step). The fit's residual (mean squared distance, capped at ``trim``) then ranks the
 candidates: a candidate whose surroundings look like a demonstration's comes first. A correction
 larger than ``max_shift`` / ``max_turn`` is not trusted (the alignment slid onto other geometry):
-the best-fitting one of those left is kept, averaged with those that agree with it (each patch
-is another instance seen from other views, and their small errors differ); a candidate with no
-trusted fit keeps its pose and counts as fitting worst.
+that candidate keeps its pose and counts as fitting worst.
 
 Numpy and scipy only; the patches travel in the checkpoint (:meth:`DemoPatches.state`).
 """
@@ -137,8 +135,6 @@ def config_from_state(state: object, keys: tuple[str, ...], what: str, cls, orde
 
 #: Alignment steps against every patch before the ``_KEEP`` best-fitting ones are aligned to the end.
 _SCREEN_STEPS, _KEEP = 3, 3
-#: Of those, the refined poses within these of the best-fitting one [m], [rad] are averaged.
-_AGREE_SHIFT, _AGREE_TURN = 0.01, 0.15
 
 _CONFIG_ORDER = ("radius", "trim", "iterations", "min_points", "max_shift", "max_turn", "voxel")
 
@@ -268,36 +264,16 @@ def refine_poses(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches
         order = np.argsort([r for _, r in fits], kind="stable")[:_KEEP]
         fits = {int(d): _fit(q0, trees[d], targets[d], cfg, fits[d][0], cfg.iterations) for d in order
                 if np.isfinite(fits[d][1])}
-        # each fit's pose, if its correction is trusted (it did not slide onto other geometry)
-        poses = {d: X[k] @ np.linalg.inv(T) for d, (T, r) in fits.items() if np.isfinite(r)}
-        poses = {d: P for d, P in poses.items() if _within(X[k], P, cfg.max_shift, cfg.max_turn)}
-        if not poses:
+        if not fits:
             continue
-        d = min(poses, key=lambda j: fits[j][1])
-        X_new = consensus(poses[d], list(poses.values()), _AGREE_SHIFT, _AGREE_TURN)
-        shift[k], turn[k] = pose_distance(X[k], X_new)
-        X[k], residual[k], best_patch[k] = X_new, fits[d][1], d
+        d = min(fits, key=lambda j: fits[j][1])
+        T, r = fits[d]
+        if not np.isfinite(r):
+            continue
+        dp = float(np.linalg.norm(T[:3, 3]))
+        da = float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        if dp > cfg.max_shift or da > cfg.max_turn:
+            continue
+        X[k] = X[k] @ np.linalg.inv(T)
+        residual[k], best_patch[k], shift[k], turn[k] = r, d, dp, da
     return Refined(X, residual, best_patch, shift, turn)
-
-
-def pose_distance(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
-    """(position [m], rotation [rad]) between two ``[4, 4]`` poses."""
-    R = X_a[:3, :3].T @ X_b[:3, :3]
-    return float(np.linalg.norm(X_b[:3, 3] - X_a[:3, 3])), float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
-
-
-def _within(X_a: np.ndarray, X_b: np.ndarray, shift: float, turn: float) -> bool:
-    dp, da = pose_distance(X_a, X_b)
-    return dp <= shift and da <= turn
-
-
-def consensus(X_best: np.ndarray, poses: list[np.ndarray], agree_shift: float, agree_turn: float) -> np.ndarray:
-    """The mean of ``X_best`` and those of ``poses`` (refined on other demonstrations) within
-    ``agree_shift`` [m] / ``agree_turn`` [rad] of it, rotations by their chordal mean: each
-    alignment is a little off on its own (partial views of two instances), and their errors differ."""
-    near = [X_best] + [P for P in poses if P is not X_best and _within(X_best, P, agree_shift, agree_turn)]
-    out = np.eye(4)
-    out[:3, 3] = np.mean([P[:3, 3] for P in near], axis=0)
-    U, _, Vt = np.linalg.svd(np.sum([P[:3, :3] for P in near], axis=0))
-    out[:3, :3] = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
-    return out

@@ -17,14 +17,7 @@ from manip_system.core.types import PointCloud
 from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import dataset_fingerprint, save_demo, synthetic_demo
 from manip_system.learning.pose_model import PoseModel
-from manip_system.learning.refine import (
-    DemoPatches,
-    PatchConfig,
-    build_patches,
-    consensus,
-    pose_distance,
-    refine_poses,
-)
+from manip_system.learning.refine import DemoPatches, PatchConfig, build_patches, refine_poses
 from manip_system.learning.train import TrainConfig, attach_patches, train
 
 torch.set_num_threads(1)
@@ -107,24 +100,6 @@ def test_refinement_is_left_equivariant(world) -> None:
     moved = refine_poses(D @ X, scene @ D[:3, :3].T + D[:3, 3], patches)
     assert np.allclose(moved.X_WG, D @ r.X_WG, atol=1e-6)
     assert np.allclose(moved.residual, r.residual, rtol=1e-6, atol=1e-12)
-
-
-def test_agreeing_fits_are_averaged(world) -> None:
-    scene, X_demo, _ = world
-    # two demonstrations of the same corner, their grasps 4 mm and 3 degrees apart
-    X_other = X_demo @ _pose([0.0, np.radians(3.0), 0.0], [0.004, 0.0, 0.0])
-    patches = build_patches([_Demo(_Stage(PointCloud(scene, np.full(scene.shape, 0.5)), X))
-                             for X in (X_demo, X_other)], "pick")
-    X_mid = X_demo @ _pose([0.0, np.radians(1.5), 0.0], [0.002, 0.0, 0.0])
-    r = refine_poses(_perturbed(X_demo, 3, 4, shift=0.005, turn=np.radians(5.0)), scene, patches)
-    for k in range(3):
-        dp, da = _errors(r.X_WG[k], X_mid)
-        assert dp < 3e-4 and da < 0.3, (k, dp, da)  # the mean of the two fits, not either alone
-    # a fit farther than 1 cm / 0.15 rad from the best one is left out of the mean
-    X_far = X_demo @ _pose([0.0, 0.0, 0.0], [0.0, 0.012, 0.0])
-    mean = consensus(X_demo, [X_demo, X_other, X_far], 0.01, 0.15)
-    assert pose_distance(mean, X_mid)[0] < 1e-4 and pose_distance(mean, X_mid)[1] < 1e-3
-    assert np.allclose(consensus(X_demo, [X_far], 0.01, 0.15), X_demo)
 
 
 def test_untrusted_or_empty_fits_leave_the_candidate(world) -> None:
