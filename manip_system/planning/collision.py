@@ -270,6 +270,7 @@ class CollisionModel:
         self._build_spheres()
         self._held_p_B = np.zeros((0, 3))
         self._held_r = np.zeros(0)
+        self._gripper_rigid = self._rigid_with_gripper()
         self._held_object_xyz_G = np.zeros((0, 3))
 
     # -- set-up -------------------------------------------------------------------------------
@@ -339,6 +340,43 @@ class CollisionModel:
             int(b.model_instance()) == int(self.iiwa) and b.name() not in near for b in self.robot_bodies
         ]
         self._held_vs_arm = np.array(arm)[self._sphere_owner]
+
+    def _rigid_with_gripper(self) -> tuple[frozenset[str], float]:
+        """The robot bodies that move rigidly with G while the finger width is held (the WSG's
+        bodies and whatever is welded to its body, i.e. iiwa_link_7), and the farthest any of their
+        spheres reaches from G [m]."""
+        plant = self.plant
+        bodies = {b.name() for b in plant.GetBodiesWeldedTo(self.gripper_body)}
+        bodies |= {b.name() for b in self.robot_bodies if int(b.model_instance()) == int(self.wsg)}
+        sel = np.array([self.robot_bodies[o].name() in bodies for o in self._sphere_owner])
+        X_GW = np.linalg.inv(self.X_WG(np.zeros(7)))
+        robot_c, _ = self._sphere_centres_W()
+        p_G = robot_c[sel] @ X_GW[:3, :3].T + X_GW[:3, 3]
+        return frozenset(bodies), float(np.max(np.linalg.norm(p_G, axis=1) + self._sphere_r[sel]))
+
+    def fixed_by_pose(self, hit: Collision, slack: float, *, clearance: float | None = None) -> bool:
+        """Whether ``hit`` (from :meth:`check`) recurs at every configuration that puts G where it
+        was up to motions of at most ``slack`` [m] of the geometry moving with it: the hit is
+        between geometry moving rigidly with G (the gripper at a fixed width, the link it is welded
+        to, the held object) and the world (fixtures or the cloud), and deeper than ``slack``
+        could undo. ``clearance`` as in :meth:`check`."""
+        rigid = hit.kind in ("held_fixture", "held_cloud") or (
+            hit.kind in ("fixture", "cloud") and hit.body in self._gripper_rigid[0])
+        if not rigid:
+            return False
+        d_min = 0.5 * self.config.min_distance if clearance is None else clearance
+        threshold = self.config.cloud_margin if hit.kind in ("cloud", "held_cloud") else d_min
+        return hit.distance < threshold - slack
+
+    @property
+    def gripper_reach(self) -> float:
+        """The farthest [m] from G of the geometry moving rigidly with it, held object included."""
+        held = self._held_p_B
+        if len(held):
+            X_GB = np.linalg.inv(np.asarray(X_BG))
+            p_G = held @ X_GB[:3, :3].T + X_GB[:3, 3]
+            return max(self._gripper_rigid[1], float(np.max(np.linalg.norm(p_G, axis=1) + self._held_r)))
+        return self._gripper_rigid[1]
 
     @property
     def num_spheres(self) -> int:

@@ -6,6 +6,11 @@ constraint runs first because it is cheap (a few ms); if its answer collides, th
 with ``MinimumDistanceLowerBoundConstraint`` (fixtures and robot links), and every answer is checked
 against the scene cloud. When nothing works, relaxed problems tell why: collision, joint limit or
 unreachable.
+
+Two answers are known without searching, and given at once: a target whose wrist centre lies
+beyond the arm's reach is unreachable, and a target at which the gripper (or the held object)
+itself is in a fixture or the cloud, deeper than the tolerances let it move, collides in every
+answer. Either gives the result the whole search would (tests/planning/test_ik.py).
 """
 
 from __future__ import annotations
@@ -88,11 +93,17 @@ class IkSolver:
         rng = np.random.default_rng(model.config.seed if rng_seed is None else rng_seed)
         span = 0.6 * np.minimum(-model.q_lower, model.q_upper)
         self._random_seeds = rng.uniform(-span, span, size=(16, 7))
-        # Max reach: the arm straight up (q = 0) puts G farthest from the shoulder axis (joint 2).
+        # Reach: the wrist centre (link 6's origin, on the axes of joints 6 and 7, so fixed in G) is
+        # farthest from the shoulder (joint 2's origin) with the arm straight (q = 0).
         shoulder = plant.GetFrameByName("iiwa_link_2", model.iiwa)
-        model.set_configuration(np.zeros(7))
+        wrist = plant.GetFrameByName("iiwa_link_6", model.iiwa)
+        X_GW = np.linalg.inv(model.X_WG(np.zeros(7)))
         self._p_W_shoulder = shoulder.CalcPoseInWorld(model.plant_context).translation().copy()
-        self.max_reach = float(np.linalg.norm(model.X_WG(np.zeros(7))[:3, 3] - self._p_W_shoulder))
+        p_W_wrist = wrist.CalcPoseInWorld(model.plant_context).translation()
+        #: The wrist centre in G [m].
+        self.p_G_wrist = X_GW[:3, :3] @ p_W_wrist + X_GW[:3, 3]
+        #: The farthest the wrist centre gets from the shoulder [m].
+        self.max_reach = float(np.linalg.norm(p_W_wrist - self._p_W_shoulder))
 
     def seeds(self, X_WG: np.ndarray, q_nominal: np.ndarray) -> list[np.ndarray]:
         """Seeds in the order tried: nominal, ready pose turned towards the target, random ones."""
@@ -178,11 +189,22 @@ class IkSolver:
         def fail(reason: RejectReason, detail: str, collision: Collision | None = None) -> IkResult:
             return IkResult(False, None, reason, detail, collision, seconds=time.perf_counter() - t0)
 
-        reach = float(np.linalg.norm(X_WG[:3, 3] - self._p_W_shoulder))
-        if reach > self.max_reach:
-            return fail(RejectReason.UNREACHABLE,
-                        f"target is {reach:.3f} m from the shoulder, beyond the {self.max_reach:.3f} m reach")
+        cfg = self.config
+        reach = float(np.linalg.norm(X_WG[:3, :3] @ self.p_G_wrist + X_WG[:3, 3] - self._p_W_shoulder))
+        # what the IK's tolerances let the wrist centre move
+        wrist_slack = (np.sqrt(3.0) * cfg.position_tolerance
+                       + cfg.orientation_tolerance * float(np.linalg.norm(self.p_G_wrist)))
+        if reach > self.max_reach + wrist_slack:
+            return fail(RejectReason.UNREACHABLE, f"the wrist centre would be {reach:.3f} m from the shoulder, "
+                                                  f"beyond the arm's {self.max_reach:.3f} m reach")
         seeds = self.seeds(X_WG, q_nominal)
+        # Two answers put G within twice the tolerances of each other: a hit of the gripper or the
+        # held object deeper than that motion recurs in every answer, so no other seed can help.
+        slack = 2.0 * (np.sqrt(3.0) * cfg.position_tolerance + cfg.orientation_tolerance * self.model.gripper_reach)
+
+        def collides(hit: Collision) -> IkResult:
+            return fail(RejectReason.COLLISION, f"every IK solution collides ({hit.describe()})", hit)
+
         # 1) cheap solve without distance constraints.
         ik = self._program(X_WG, q_nominal, width, min_distance=False, joint_limits=True)
         found, hits = [], []
@@ -195,6 +217,8 @@ class IkSolver:
                 return self._ok(q, X_WG, t0)
             found.append(q)
             hits.append(hit)
+            if self.model.fixed_by_pose(hit, slack):
+                return collides(hits[0])
         if not found:
             ik_free = self._program(X_WG, q_nominal, width, min_distance=False, joint_limits=False)
             if any(self._solve(ik_free, s) is not None for s in seeds[:2]):
@@ -212,7 +236,9 @@ class IkSolver:
                 if hit is None:
                     return self._ok(q, X_WG, t0)
                 hits.append(hit)
-        return fail(RejectReason.COLLISION, f"every IK solution collides ({hits[0].describe()})", hits[0])
+                if self.model.fixed_by_pose(hit, slack):
+                    break
+        return collides(hits[0])
 
     def _ok(self, q: np.ndarray, X_WG: np.ndarray, t0: float) -> IkResult:
         dp, da = self.errors(q, X_WG)

@@ -111,7 +111,60 @@ def test_minimum_distance_resolves_use_their_own_iteration_limit(world, q_start)
         return plain_solve(ik, seed, options)
 
     solver._solve = spy
-    res = solver.solve(grasp(0.55, 0.35, 0.30), q_start)  # the gripper body 3 cm into the post
+    res = solver.solve(grasp(0.55, 0.50, 0.15), q_start)  # the plain answers put link 5 into the post
     assert res.reason is RejectReason.COLLISION
     assert 100 in used and 7 in used
     assert used.index(7) > len(used) - used[::-1].index(100) - 1  # every re-solve after the plain ones
+
+
+def test_wrist_centre_is_fixed_in_G_and_within_reach(fresh_planner):
+    """The reach test's premise: link 6's origin does not move in G, and no configuration within
+    the joint limits takes it farther from the shoulder than ``max_reach``."""
+    solver, m = fresh_planner.ik, fresh_planner.model
+    shoulder = m.plant.GetFrameByName("iiwa_link_2", m.iiwa)
+    wrist = m.plant.GetFrameByName("iiwa_link_6", m.iiwa)
+    for q in np.random.default_rng(3).uniform(m.q_lower, m.q_upper, size=(200, 7)):
+        X = m.X_WG(q)
+        p_W = wrist.CalcPoseInWorld(m.plant_context).translation()
+        assert np.allclose(X[:3, :3] @ solver.p_G_wrist + X[:3, 3], p_W, atol=1e-9)
+        assert np.linalg.norm(p_W - shoulder.CalcPoseInWorld(m.plant_context).translation()) <= solver.max_reach + 1e-9
+
+
+def _full_search(solver, X, q, **kw):
+    """``solver.solve`` without its shortcuts (no reach test, no pose-fixed collisions)."""
+    reach, fixed = solver.max_reach, solver.model.fixed_by_pose
+    solver.max_reach, solver.model.fixed_by_pose = np.inf, lambda hit, slack, **k: False
+    try:
+        return solver.solve(X, q, **kw)
+    finally:
+        solver.max_reach, solver.model.fixed_by_pose = reach, fixed
+
+
+@pytest.mark.parametrize(
+    "X, kind",
+    [(grasp(0.55, 0.35, 0.30), "fixture"),  # the gripper body 3 cm into the post
+     (grasp(0.55, 0.31, 0.25, 1.57), "fixture"),  # a finger in the post's side
+     (_tilted(0.2, 0.0, 1.05, 1.2), "reach"),  # G within 1.2 m of the shoulder, the wrist beyond 0.82 m
+     (grasp(0.55, 0.50, 0.15), None)],  # link 5 in the post: no shortcut
+)
+def test_shortcuts_agree_with_the_full_search(fresh_planner, q_start, X, kind):
+    """A target the wrist cannot reach, or at which the gripper itself is in a fixture, fails at
+    once, with the result the full search over seeds and re-solves gives."""
+    solver = fresh_planner.ik
+    solves = []
+    plain = solver._solve
+    solver._solve = lambda *a, **k: solves.append(1) or plain(*a, **k)
+    try:
+        fast = solver.solve(X, q_start)
+    finally:
+        solver._solve = plain
+    full = _full_search(solver, X, q_start)
+    assert (fast.success, fast.reason) == (full.success, full.reason)
+    if kind == "reach":  # G itself within reach of the shoulder: only the wrist rules it out
+        assert np.linalg.norm(X[:3, 3] - solver._p_W_shoulder) < solver.max_reach + np.linalg.norm(solver.p_G_wrist)
+        assert fast.reason is RejectReason.UNREACHABLE and "wrist" in fast.detail and not solves
+    elif kind == "fixture":
+        assert fast.detail == full.detail and fast.collision.kind == "fixture" and len(solves) == 1
+        assert fast.seconds < 0.5 * full.seconds
+    else:
+        assert fast.detail == full.detail and len(solves) > solver.config.num_seeds
