@@ -32,6 +32,7 @@ Numpy and scipy only; the arrangements travel in the checkpoint (:meth:`DemoArra
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -397,24 +398,31 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     if K == 0 or len(scene) < cfg.min_points or len(held_now) < cfg.min_points:
         return Refined(X, residual, best_demo, shift, turn)
     held_tree = cKDTree(held_now)
-    regs = [register_held(arrangements.held_points(d), held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
-            for d in range(len(arrangements))]
+    regs = _map(lambda d: register_held(arrangements.held_points(d), held_now, cfg, arrangements.contact_weights[d],
+                                        tree=held_tree), range(len(arrangements)))
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
     if not demos:
         return Refined(X, residual, best_demo, shift, turn)
     tree = cKDTree(scene)
     # A few steps for every (candidate, demonstration), then each candidate's best few to the end.
-    fits = {d: _align(arrangements.fixture_points(d), tree, X @ regs[d][0], _schedule(cfg, _SCREEN_STEPS),
-                      min_points=cfg.min_points) for d in demos}
+    fits = dict(zip(demos, _map(lambda d: _align(arrangements.fixture_points(d), tree, X @ regs[d][0],
+                                                 _schedule(cfg, _SCREEN_STEPS), min_points=cfg.min_points), demos)))
     total = np.stack([fits[d][1] + regs[d][1] for d in demos], axis=1)  # [K, D']
     keep = np.argsort(total, axis=1, kind="stable")[:, :cfg.keep]
+    kept = [np.flatnonzero((keep == j).any(axis=1) & np.isfinite(total[:, j])) for j in range(len(demos))]
+
+    def finish(j: int) -> tuple[np.ndarray, np.ndarray]:
+        d = demos[j]
+        return _align(arrangements.fixture_points(d), tree, fits[d][0][kept[j]],
+                      _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS), min_points=cfg.min_points)
+
+    finished = _map(finish, [j for j in range(len(demos)) if len(kept[j])])
     trusted: list[list[tuple[float, np.ndarray, int]]] = [[] for _ in range(K)]
     for j, d in enumerate(demos):
-        ks = np.flatnonzero((keep == j).any(axis=1) & np.isfinite(total[:, j]))
+        ks = kept[j]
         if len(ks) == 0:
             continue
-        A, r = _align(arrangements.fixture_points(d), tree, fits[d][0][ks],
-                      _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS), min_points=cfg.min_points)
+        A, r = finished.pop(0)
         X_new = A @ np.linalg.inv(regs[d][0])
         for i, k in enumerate(ks):
             dp, da = _distance(X0[k], X_new[i])
@@ -429,6 +437,18 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
         shift[k], turn[k] = _distance(X0[k], X[k])
     return Refined(X, residual, best_demo, shift, turn)
 
+
+
+def _map(fn, items) -> list:
+    """``[fn(x) for x in items]``, spread over ``torch.get_num_threads()`` threads: the work is the
+    KD-tree queries and array products of independent alignments, which release the GIL, so two
+    cores take about 0.6 of one's time. The results are the same either way."""
+    items = list(items)
+    n = min(torch.get_num_threads(), len(items))
+    if n <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        return list(pool.map(fn, items))
 
 
 def _distance(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:

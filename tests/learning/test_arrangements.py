@@ -227,3 +227,25 @@ def test_training_stores_arrangements_and_propose_refines(tmp_path, capsys) -> N
         save_demo(folder / f"demo_{i:04d}.npz", d)
     assert main(["patches", "--checkpoint", str(path), "--demos", str(folder)]) == 0
     assert "2 demonstration arrangements (held object and fixture) stored" in capsys.readouterr().out
+
+
+def test_refinement_is_the_same_on_one_thread_and_on_two(world) -> None:
+    """The demonstrations' alignments run on ``torch.get_num_threads()`` threads; the releases,
+    fits and demonstrations chosen do not depend on it."""
+    arrangements, grasp, scene, X_true = world
+    a = arrangements
+    three = DemoArrangements(np.concatenate([a.held] * 3), np.arange(4) * len(a.held),
+                             np.concatenate([a.fixture + [0.0, 0.0, 0.002 * i] for i in range(3)]),
+                             np.arange(4) * len(a.fixture), a.config)
+    X = _perturbed(X_true, 4, 5, shift=0.008, turn=np.radians(8.0))
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = refine_releases(X, scene, grasp, three)
+        torch.set_num_threads(2)
+        two = refine_releases(X, scene, grasp, three)
+    finally:
+        torch.set_num_threads(threads)
+    assert np.all(one.patch >= 0)  # every candidate refined
+    for name in ("X_WG", "residual", "patch", "shift", "turn"):
+        assert np.array_equal(getattr(one, name), getattr(two, name)), name
