@@ -411,18 +411,17 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     keep = np.argsort(total, axis=1, kind="stable")[:, :cfg.keep]
     kept = [np.flatnonzero((keep == j).any(axis=1) & np.isfinite(total[:, j])) for j in range(len(demos))]
 
-    def finish(j: int) -> tuple[np.ndarray, np.ndarray]:
-        d = demos[j]
-        return _align(arrangements.fixture_points(d), tree, fits[d][0][kept[j]],
+    def finish(j: int) -> tuple[np.ndarray, np.ndarray] | None:
+        if len(kept[j]) == 0:
+            return None
+        return _align(arrangements.fixture_points(demos[j]), tree, fits[demos[j]][0][kept[j]],
                       _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS), min_points=cfg.min_points)
 
-    finished = _map(finish, [j for j in range(len(demos)) if len(kept[j])])
     trusted: list[list[tuple[float, np.ndarray, int]]] = [[] for _ in range(K)]
-    for j, d in enumerate(demos):
-        ks = kept[j]
-        if len(ks) == 0:
+    for j, (d, done) in enumerate(zip(demos, _map(finish, range(len(demos))))):
+        if done is None:
             continue
-        A, r = finished.pop(0)
+        ks, (A, r) = kept[j], done
         X_new = A @ np.linalg.inv(regs[d][0])
         for i, k in enumerate(ks):
             dp, da = _distance(X0[k], X_new[i])
@@ -436,7 +435,6 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
         residual[k], best_demo[k] = score, d
         shift[k], turn[k] = _distance(X0[k], X[k])
     return Refined(X, residual, best_demo, shift, turn)
-
 
 
 def _map(fn, items) -> list:

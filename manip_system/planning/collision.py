@@ -270,7 +270,8 @@ class CollisionModel:
         self._build_spheres()
         self._held_p_B = np.zeros((0, 3))
         self._held_r = np.zeros(0)
-        self._gripper_rigid = self._rigid_with_gripper()
+        self._rigid_bodies, self._rigid_reach = self._rigid_with_gripper()
+        self._held_reach = 0.0
         self._held_object_xyz_G = np.zeros((0, 3))
 
     # -- set-up -------------------------------------------------------------------------------
@@ -354,29 +355,23 @@ class CollisionModel:
         p_G = robot_c[sel] @ X_GW[:3, :3].T + X_GW[:3, 3]
         return frozenset(bodies), float(np.max(np.linalg.norm(p_G, axis=1) + self._sphere_r[sel]))
 
-    def fixed_by_pose(self, hit: Collision, slack: float, *, clearance: float | None = None) -> bool:
-        """Whether ``hit`` (from :meth:`check`) recurs at every configuration that puts G where it
-        was up to motions of at most ``slack`` [m] of the geometry moving with it: the hit is
-        between geometry moving rigidly with G (the gripper at a fixed width, the link it is welded
-        to, the held object) and the world (fixtures or the cloud), and deeper than ``slack``
-        could undo. ``clearance`` as in :meth:`check`."""
+    def fixed_by_pose(self, hit: Collision, slack: float) -> bool:
+        """Whether ``hit`` (from :meth:`check` at its default clearance) recurs at every
+        configuration that puts G where it was up to motions of at most ``slack`` [m] of the
+        geometry moving with it: the hit is between geometry moving rigidly with G (the gripper at
+        a fixed width, the link it is welded to, the held object) and the world (fixtures or the
+        cloud), and deeper than ``slack`` could undo."""
         rigid = hit.kind in ("held_fixture", "held_cloud") or (
-            hit.kind in ("fixture", "cloud") and hit.body in self._gripper_rigid[0])
+            hit.kind in ("fixture", "cloud") and hit.body in self._rigid_bodies)
         if not rigid:
             return False
-        d_min = 0.5 * self.config.min_distance if clearance is None else clearance
-        threshold = self.config.cloud_margin if hit.kind in ("cloud", "held_cloud") else d_min
+        threshold = self.config.cloud_margin if hit.kind in ("cloud", "held_cloud") else 0.5 * self.config.min_distance
         return hit.distance < threshold - slack
 
     @property
     def gripper_reach(self) -> float:
         """The farthest [m] from G of the geometry moving rigidly with it, held object included."""
-        held = self._held_p_B
-        if len(held):
-            X_GB = np.linalg.inv(np.asarray(X_BG))
-            p_G = held @ X_GB[:3, :3].T + X_GB[:3, 3]
-            return max(self._gripper_rigid[1], float(np.max(np.linalg.norm(p_G, axis=1) + self._held_r)))
-        return self._gripper_rigid[1]
+        return max(self._rigid_reach, self._held_reach)
 
     @property
     def num_spheres(self) -> int:
@@ -400,10 +395,12 @@ class CollisionModel:
         self._held_object_xyz_G = xyz_G
         self._held_p_B = pts @ np.asarray(X_BG)[:3, :3].T + np.asarray(X_BG)[:3, 3]
         self._held_r = np.full(len(pts), r)
+        self._held_reach = float(np.max(np.linalg.norm(pts, axis=1) + r)) if len(pts) else 0.0
 
     def detach_object(self) -> None:
         """Forget the held object."""
         self._held_p_B, self._held_r = np.zeros((0, 3)), np.zeros(0)
+        self._held_reach = 0.0
         self._held_object_xyz_G = np.zeros((0, 3))
 
     @property

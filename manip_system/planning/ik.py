@@ -189,18 +189,14 @@ class IkSolver:
         def fail(reason: RejectReason, detail: str, collision: Collision | None = None) -> IkResult:
             return IkResult(False, None, reason, detail, collision, seconds=time.perf_counter() - t0)
 
-        cfg = self.config
         reach = float(np.linalg.norm(X_WG[:3, :3] @ self.p_G_wrist + X_WG[:3, 3] - self._p_W_shoulder))
-        # what the IK's tolerances let the wrist centre move
-        wrist_slack = (np.sqrt(3.0) * cfg.position_tolerance
-                       + cfg.orientation_tolerance * float(np.linalg.norm(self.p_G_wrist)))
-        if reach > self.max_reach + wrist_slack:
+        if reach > self.max_reach + self._tolerated_motion(float(np.linalg.norm(self.p_G_wrist))):
             return fail(RejectReason.UNREACHABLE, f"the wrist centre would be {reach:.3f} m from the shoulder, "
                                                   f"beyond the arm's {self.max_reach:.3f} m reach")
         seeds = self.seeds(X_WG, q_nominal)
         # Two answers put G within twice the tolerances of each other: a hit of the gripper or the
         # held object deeper than that motion recurs in every answer, so no other seed can help.
-        slack = 2.0 * (np.sqrt(3.0) * cfg.position_tolerance + cfg.orientation_tolerance * self.model.gripper_reach)
+        slack = 2.0 * self._tolerated_motion(self.model.gripper_reach)
 
         def collides(hit: Collision) -> IkResult:
             return fail(RejectReason.COLLISION, f"every IK solution collides ({hit.describe()})", hit)
@@ -239,6 +235,11 @@ class IkSolver:
                 if self.model.fixed_by_pose(hit, slack):
                     break
         return collides(hits[0])
+
+    def _tolerated_motion(self, distance: float) -> float:
+        """The most [m] a point ``distance`` from G moves between G at a target and an answer
+        within the position box and the orientation tolerance."""
+        return np.sqrt(3.0) * self.config.position_tolerance + self.config.orientation_tolerance * distance
 
     def _ok(self, q: np.ndarray, X_WG: np.ndarray, t0: float) -> IkResult:
         dp, da = self.errors(q, X_WG)
