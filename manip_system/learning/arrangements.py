@@ -41,7 +41,15 @@ import torch
 from scipy.spatial import cKDTree
 
 from manip_system.core.config import require_positive
-from manip_system.learning.refine import Refined, config_from_state, config_tensor, to_G, voxel_thin
+from manip_system.learning.refine import (
+    Refined,
+    config_from_state,
+    config_tensor,
+    consensus_pose,
+    pose_distance,
+    to_G,
+    voxel_thin,
+)
 
 _KEYS = ("held", "held_offsets", "fixture", "fixture_offsets", "config")
 _INT_FIELDS = ("iterations", "min_points", "turns", "max_points", "keep")
@@ -424,16 +432,16 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
         ks, (A, r) = kept[j], done
         X_new = A @ np.linalg.inv(regs[d][0])
         for i, k in enumerate(ks):
-            dp, da = _distance(X0[k], X_new[i])
+            dp, da = pose_distance(X0[k], X_new[i])
             if np.isfinite(r[i]) and dp <= cfg.max_shift and da <= cfg.max_turn:
                 trusted[k].append((float(r[i] + regs[d][1]), X_new[i], d))
     for k, fits_k in enumerate(trusted):
         if not fits_k:
             continue
         score, X_best, d = min(fits_k, key=lambda f: f[0])
-        X[k] = _consensus(X_best, [f[1] for f in fits_k], cfg)
+        X[k] = consensus_pose(X_best, [f[1] for f in fits_k], cfg.agree_shift, cfg.agree_turn)
         residual[k], best_demo[k] = score, d
-        shift[k], turn[k] = _distance(X0[k], X[k])
+        shift[k], turn[k] = pose_distance(X0[k], X[k])
     return Refined(X, residual, best_demo, shift, turn)
 
 
@@ -449,20 +457,3 @@ def _map(fn, items) -> list:
         return list(pool.map(fn, items))
 
 
-def _distance(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
-    """(position [m], rotation [rad]) between two poses."""
-    R = X_a[:3, :3].T @ X_b[:3, :3]
-    return float(np.linalg.norm(X_b[:3, 3] - X_a[:3, 3])), float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
-
-
-def _consensus(X_best: np.ndarray, poses: list[np.ndarray], cfg: ArrangementConfig) -> np.ndarray:
-    """The mean of the refined poses (from different demonstrations) that agree with the best-fitting
-    one within ``cfg.agree_shift`` / ``cfg.agree_turn``: each registration is a few degrees off on
-    its own (the partial views of two instances), and their errors differ."""
-    near = [X_best] + [P for P in poses if P is not X_best and _distance(X_best, P)[0] <= cfg.agree_shift
-                       and _distance(X_best, P)[1] <= cfg.agree_turn]
-    out = np.eye(4)
-    out[:3, 3] = np.mean([P[:3, 3] for P in near], axis=0)
-    U, _, Vt = np.linalg.svd(np.sum([P[:3, :3] for P in near], axis=0))
-    out[:3, :3] = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
-    return out

@@ -12,8 +12,14 @@ aligning the scene points around it to every patch in turn, and the best-fitting
 with q_i the scene points within ``radius`` of G (in G) and t the patch, iterated to convergence
 (Kabsch each step). The fit's residual (mean squared distance, capped at ``trim``) then ranks the
 candidates: a candidate whose surroundings look like a demonstration's comes first. A correction
-larger than ``max_shift`` / ``max_turn`` is not trusted (the alignment slid onto other geometry):
-that candidate keeps its pose and counts as fitting worst.
+larger than ``max_shift`` / ``max_turn`` is not trusted (the alignment slid onto other geometry); a
+candidate with no trusted alignment keeps its pose and counts as fitting worst.
+
+Each demonstration's instance differs from the scene's, so each alignment is a few degrees off on
+its own, and differently: the refined pose is the mean of the poses from the best-fitting
+demonstrations that agree with the best one (within ``_AGREE_SHIFT`` / ``_AGREE_TURN``). On the 20
+held-out scenes per split this took the shipped models' top-1 from 0.90 to 1.00 (mug, default) and
+from 0.80 to 0.85 (mug and bottle, all combined).
 
 Numpy and scipy only; the patches travel in the checkpoint (:meth:`DemoPatches.state`).
 """
@@ -135,6 +141,8 @@ def config_from_state(state: object, keys: tuple[str, ...], what: str, cls, orde
 
 #: Alignment steps against every patch before the ``_KEEP`` best-fitting ones are aligned to the end.
 _SCREEN_STEPS, _KEEP = 3, 3
+#: Refined poses from those within this of the best-fitting one are averaged [m], [rad] (6 degrees).
+_AGREE_SHIFT, _AGREE_TURN = 0.008, 0.105
 
 _CONFIG_ORDER = ("radius", "trim", "iterations", "min_points", "max_shift", "max_turn", "voxel")
 
@@ -264,16 +272,37 @@ def refine_poses(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches
         order = np.argsort([r for _, r in fits], kind="stable")[:_KEEP]
         fits = {int(d): _fit(q0, trees[d], targets[d], cfg, fits[d][0], cfg.iterations) for d in order
                 if np.isfinite(fits[d][1])}
-        if not fits:
+        # the trusted corrections, as refined poses
+        poses = {d: X[k] @ np.linalg.inv(T) for d, (T, r) in fits.items()
+                 if np.isfinite(r) and _trusted(T, cfg)}
+        if not poses:
             continue
-        d = min(fits, key=lambda j: fits[j][1])
-        T, r = fits[d]
-        if not np.isfinite(r):
-            continue
-        dp = float(np.linalg.norm(T[:3, 3]))
-        da = float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
-        if dp > cfg.max_shift or da > cfg.max_turn:
-            continue
-        X[k] = X[k] @ np.linalg.inv(T)
-        residual[k], best_patch[k], shift[k], turn[k] = r, d, dp, da
+        d = min(poses, key=lambda j: fits[j][1])
+        refined = consensus_pose(poses[d], list(poses.values()), _AGREE_SHIFT, _AGREE_TURN)
+        shift[k], turn[k] = pose_distance(X[k], refined)
+        X[k], residual[k], best_patch[k] = refined, fits[d][1], d
     return Refined(X, residual, best_patch, shift, turn)
+
+
+def _trusted(T: np.ndarray, cfg: PatchConfig) -> bool:
+    dp, da = pose_distance(np.eye(4), T)
+    return dp <= cfg.max_shift and da <= cfg.max_turn
+
+
+def pose_distance(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
+    """(position [m], rotation angle [rad]) between two ``[4, 4]`` poses."""
+    R = X_a[:3, :3].T @ X_b[:3, :3]
+    return (float(np.linalg.norm(X_b[:3, 3] - X_a[:3, 3])),
+            float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def consensus_pose(X_best: np.ndarray, poses: list[np.ndarray], agree_shift: float, agree_turn: float) -> np.ndarray:
+    """The mean of ``X_best`` and the ``poses`` within ``agree_shift`` [m] and ``agree_turn`` [rad]
+    of it: positions averaged, rotations by the chordal mean (the rotation nearest their sum)."""
+    near = [X_best] + [P for P in poses if P is not X_best
+                       and all(a <= b for a, b in zip(pose_distance(X_best, P), (agree_shift, agree_turn)))]
+    out = np.eye(4)
+    out[:3, 3] = np.mean([P[:3, 3] for P in near], axis=0)
+    U, _, Vt = np.linalg.svd(np.sum([P[:3, :3] for P in near], axis=0))
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return out

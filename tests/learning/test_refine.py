@@ -17,7 +17,14 @@ from manip_system.core.types import PointCloud
 from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import dataset_fingerprint, save_demo, synthetic_demo
 from manip_system.learning.pose_model import PoseModel
-from manip_system.learning.refine import DemoPatches, PatchConfig, build_patches, refine_poses
+from manip_system.learning.refine import (
+    DemoPatches,
+    PatchConfig,
+    build_patches,
+    consensus_pose,
+    pose_distance,
+    refine_poses,
+)
 from manip_system.learning.train import TrainConfig, attach_patches, train
 
 torch.set_num_threads(1)
@@ -111,6 +118,36 @@ def test_untrusted_or_empty_fits_leave_the_candidate(world) -> None:
     assert np.array_equal(r.X_WG, X)  # the far one has no points, the other's correction is 6 mm > 1 mm
     assert np.all(r.residual == strict.config.trim ** 2) and np.all(r.patch == -1) and np.all(r.shift == 0)
     assert refine_poses(np.zeros((0, 4, 4)), scene, patches).X_WG.shape == (0, 4, 4)
+
+
+def test_agreeing_fits_are_averaged(world) -> None:
+    # Two demonstrations of the same corner whose grasps are 2 degrees off either way about the same
+    # axis: each alignment alone lands 2 degrees off the middle, their mean within half a degree.
+    scene, X_demo, _ = world
+    axis = np.array([0.3, -0.8, 0.5]) / np.linalg.norm([0.3, -0.8, 0.5])
+    tilted = [X_demo @ _pose(sign * np.radians(2.0) * axis, [0, 0, 0]) for sign in (1.0, -1.0)]
+    demos = [_Demo(_Stage(PointCloud(scene, np.full(scene.shape, 0.5)), X)) for X in tilted]
+    X = _perturbed(X_demo, 4, 5, shift=0.004, turn=np.radians(4.0))
+    for one in demos:
+        alone = refine_poses(X, scene, build_patches([one], "pick"))
+        assert all(1.7 < _errors(x, X_demo)[1] < 2.3 for x in alone.X_WG)
+    both = refine_poses(X, scene, build_patches(demos, "pick"))
+    for k in range(len(X)):
+        dp, da = _errors(both.X_WG[k], X_demo)
+        assert dp < 1e-3 and da < 0.5, (k, dp, da)
+        assert np.allclose((both.shift[k], both.turn[k]), pose_distance(X[k], both.X_WG[k]))
+
+
+def test_consensus_pose_leaves_out_disagreeing_poses() -> None:
+    X = _pose([0.2, 0.1, -0.3], [0.5, 0.0, 0.2])
+    near = [X @ _pose([0, 0, sign * 0.05], [sign * 0.002, 0, 0]) for sign in (1.0, -1.0)]
+    far_turn, far_shift = X @ _pose([0.2, 0, 0], [0, 0, 0]), X @ _pose([0, 0, 0], [0, 0.02, 0])
+    mean = consensus_pose(near[0], [near[0], near[1], far_turn, far_shift], 0.008, 0.105)
+    assert np.allclose(mean, X, atol=1e-12)  # the two near ones cancel; the far ones are left out
+    assert np.allclose(mean[:3, :3] @ mean[:3, :3].T, np.eye(3), atol=1e-12)
+    assert np.allclose(consensus_pose(far_turn, [far_turn], 0.008, 0.105), far_turn)
+    dp, da = pose_distance(X, far_turn)
+    assert dp < 1e-12 and da == pytest.approx(0.2, abs=1e-12)
 
 
 def test_patches_round_trip_and_bad_input(world) -> None:
