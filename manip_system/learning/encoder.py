@@ -40,15 +40,27 @@ def _e3nn_sh9(u: torch.Tensor) -> torch.Tensor:
     return o3.spherical_harmonics([0, 1, 2], u, normalize=False, normalization="component")
 
 
-def spherical_harmonics9(u: torch.Tensor) -> torch.Tensor:
-    """Unnormalized spherical harmonics l = 0, 1, 2 of ``u [E, 3]`` → ``[E, 9]`` (e3nn's basis).
+def spherical_harmonics9(u: torch.Tensor, *, by_row: bool = False) -> torch.Tensor:
+    """Unnormalized spherical harmonics l = 0, 1, 2 of ``u [E, 3]`` → ``[E, 9]`` (e3nn's basis),
+    or ``[9, E]`` (contiguous) with ``by_row``.
 
-    They are polynomials (``|u|^l Y_l(û)``): smooth, and finite at ``u = 0``. Evaluated as
-    ``[1, A u, (u ⊗ u) B]`` with e3nn's forms (see :func:`_wigner_constants`), in four kernels.
+    They are polynomials (``|u|^l Y_l(û)``): smooth, and finite at ``u = 0``. Written out for
+    e3nn's "component" normalisation, ``[1, √3 (x, y, z), √15 xz, √15 xy, √5 (y² − (x² + z²)/2),
+    √15 yz, √15/2 (z² − x²)]`` (equal to ``o3.spherical_harmonics`` to rounding, tests), one
+    harmonic at a time: on the scene field's 10⁵ edges this is several times faster than the
+    quadratic forms of :func:`_wigner_constants` as matrix products.
     """
-    A, _, Bf, _ = (c.like(u) for c in _wigner_constants())
-    uu = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
-    return torch.cat([torch.ones_like(u[:, :1]), u @ A.T, uu @ Bf.T], dim=1)
+    x, y, z = u.unbind(1)
+    xs, zs = x * _SQRT15, z * _SQRT15
+    xx, zz = x * x, z * z
+    rows = (
+        torch.ones_like(x), x * _SQRT3, y * _SQRT3, z * _SQRT3,
+        xs * z, xs * y, (y * y - (xx + zz) * 0.5) * _SQRT5, zs * y, (zz - xx) * (_SQRT15 / 2),
+    )
+    return torch.stack(rows, dim=0 if by_row else 1)
+
+
+_SQRT3, _SQRT5, _SQRT15 = math.sqrt(3.0), math.sqrt(5.0), math.sqrt(15.0)
 
 
 class Constant:

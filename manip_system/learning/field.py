@@ -48,10 +48,16 @@ def channel_gate(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
     return x * (1.0 + torch.index_select(g, -1, SLOT_INDEX.like_index(g)))
 
 
-def _csr(rows: torch.Tensor, cols: torch.Tensor, values: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
-    """A CSR matrix from entries sorted by row (differentiable in ``values``)."""
-    crow = rows.new_zeros(shape[0] + 1)
-    torch.cumsum(torch.bincount(rows, minlength=shape[0]), 0, out=crow[1:])
+def _crow(rows: torch.Tensor, n_rows: int) -> torch.Tensor:
+    """CSR row offsets ``[n_rows + 1]`` of entries sorted by row."""
+    crow = rows.new_zeros(n_rows + 1)
+    torch.cumsum(torch.bincount(rows, minlength=n_rows), 0, out=crow[1:])
+    return crow
+
+
+def _csr(crow: torch.Tensor, cols: torch.Tensor, values: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+    """A CSR matrix from row offsets (:func:`_crow`) and entries sorted by row (differentiable in
+    ``values``)."""
     with warnings.catch_warnings():  # torch flags CSR as beta once per process
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
         return torch.sparse_csr_tensor(crow, cols, values, shape, check_invariants=False)
@@ -171,20 +177,21 @@ class SceneField(nn.Module):
         rbf, cut = self.basis(norm), soft_cutoff(norm)
         # radial attention and geometry weights of all scales in one product, then the edge's own
         W = torch.cat([self.rad_att.T[:, :, None], self.rad_geo.view(-1, S, G)], 2)
-        radial = torch.gather(
-            (rbf @ W.view(-1, S * (1 + G))).view(-1, S, 1 + G), 1, s[:, None, None].expand(-1, 1, 1 + G)
-        )[:, 0]
+        E = j.shape[0]
+        edge_scale = torch.arange(E, device=j.device) * S + s  # row of (edge, its scale)
+        radial = torch.index_select((rbf @ W.view(-1, S * (1 + G))).view(E * S, 1 + G), 0, edge_scale)
         t_att = self.time_att(temb).reshape(-1)  # [B * S]
         t_edge = torch.index_select(t_att, 0, torch.index_select(batch, 0, i) * S + s)
         att = torch.sigmoid(torch.index_select(nodes.keys, 0, j) + radial[:, 0] + t_edge) * cut
         g = torch.index_select(nodes.geo, 0, j) * radial[:, 1:] * cut[:, None]
-        E, C, N = j.shape[0], self.out_channels, nodes.features.shape[0]
+        C, N = self.out_channels, nodes.features.shape[0]
         # node term Σ_j a_qj h_j: sparse [Q, N] × dense [N, C·9]
-        x = (_csr(i, j, att, (Q, N)) @ nodes.features.view(N, C * 9)).view(Q, C, 9)
-        # geometry term: per (query, scale), the sum of the edges' g ⊗ Y
-        geo_msg = (g[:, :, None] * spherical_harmonics9(u)[:, None, :]).view(E, G * 9)
-        ones = _csr(i * S + s, torch.arange(E, device=j.device), att.new_ones(E), (Q * S, E))
-        geo = ones @ geo_msg
+        x = (_csr(_crow(i, Q), j, att, (Q, N)) @ nodes.features.view(N, C * 9)).view(Q, C, 9)
+        # geometry term: per (query, scale), Σ_edges g ⊗ Y, one sparse [Q·S, E] product per
+        # harmonic with Y_m as its values (the [E, G, 9] outer product is never formed)
+        Y = spherical_harmonics9(u, by_row=True)
+        crow, edges = _crow(i * S + s, Q * S), torch.arange(E, device=j.device)
+        geo = torch.stack([_csr(crow, edges, Y[m], (Q * S, E)) @ g for m in range(9)], dim=2)
         x = (x + self.geo_mix(geo.view(Q, S * G, 9))) * self.norm
         g = self.time_gate(temb).view(-1, self.out_channels, 3)[batch]
         return channel_gate(x, g)

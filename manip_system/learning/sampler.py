@@ -282,14 +282,15 @@ def contact_centroids(X: Tensor, tree: object, grasp_xyz: Tensor, radius: float)
     P, M = X.shape[0], grasp_xyz.shape[0]
     p = (torch.einsum("pij,mj->pmi", X[:, :3, :3], grasp_xyz) + X[:, None, :3, 3]).reshape(-1, 3)
     pts = p.numpy()
+    # one worker: for the ~2000 queries of a step, scipy's per-call threads cost more than they
+    # save (measured 0.27 s against 0.37 s over the 49 steps of a bottle place call, 2 cores)
     w = torch.as_tensor(
-        tree.query_ball_point(pts, r=radius, return_length=True, workers=torch.get_num_threads()),
-        dtype=torch.float64,
+        tree.query_ball_point(pts, r=radius, return_length=True, workers=1), dtype=torch.float64
     ).reshape(P, M)
     empty = w.sum(1) == 0
     if bool(empty.any()):
         rows = torch.nonzero(empty).flatten()
-        d, _ = tree.query(p.reshape(P, M, 3)[rows].reshape(-1, 3).numpy(), workers=torch.get_num_threads())
+        d, _ = tree.query(p.reshape(P, M, 3)[rows].reshape(-1, 3).numpy(), workers=1)
         d = torch.as_tensor(d, dtype=torch.float64).reshape(len(rows), M)
         w[rows] = torch.exp(-(((d - d.amin(1, keepdim=True)) / radius) ** 2))
     return (w @ grasp_xyz) / w.sum(1, keepdim=True)

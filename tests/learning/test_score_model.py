@@ -236,6 +236,19 @@ def _dense_scene_field(field, y, batch, temb, nodes):
     return channel_gate(x, field.time_gate(temb).view(-1, field.out_channels, 3)[batch])
 
 
+def test_spherical_harmonics_equal_e3nn_in_both_layouts():
+    """The written-out harmonics are e3nn's (component normalisation, unnormalised input)."""
+    from e3nn import o3
+
+    u = torch.randn(500, 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64) * 0.7
+    ref = o3.spherical_harmonics([0, 1, 2], u, normalize=False, normalization="component")
+    Y, rows = spherical_harmonics9(u), spherical_harmonics9(u, by_row=True)
+    assert Y.shape == (500, 9) and rows.shape == (9, 500) and rows.is_contiguous()
+    assert float(ref.abs().max()) > 1.0
+    assert torch.allclose(Y, ref, rtol=0, atol=1e-13)
+    assert torch.equal(rows.T, Y)
+
+
 def test_scene_field_equals_its_formula_over_all_pairs(clouds, poses):
     """The sparse sums (CSR over sorted edges) equal a dense evaluation, values and gradients."""
     (scene, grasp), (X, t) = clouds, poses
