@@ -47,8 +47,8 @@ def spherical_harmonics9(u: torch.Tensor, *, by_row: bool = False) -> torch.Tens
     They are polynomials (``|u|^l Y_l(û)``): smooth, and finite at ``u = 0``. Written out for
     e3nn's "component" normalisation, ``[1, √3 (x, y, z), √15 xz, √15 xy, √5 (y² − (x² + z²)/2),
     √15 yz, √15/2 (z² − x²)]`` (equal to ``o3.spherical_harmonics`` to rounding, tests), one
-    harmonic at a time: on the scene field's 10⁵ edges this is several times faster than the
-    quadratic forms of :func:`_wigner_constants` as matrix products.
+    harmonic at a time: on the scene field's 6·10⁴ edges about twice as fast as the quadratic
+    forms of :func:`_wigner_constants` as matrix products.
     """
     x, y, z = u.unbind(1)
     xs, zs = x * _SQRT15, z * _SQRT15

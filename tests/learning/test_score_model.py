@@ -23,7 +23,7 @@ from manip_system.core import types as core_types
 from manip_system.core.config import ConfigError, load_dataclass
 from manip_system.learning import PointCloud, SceneEncoding, ScoreModel, ScoreModelConfig, diffusion
 from manip_system.learning.bench_model import synthetic_gripper, synthetic_scene
-from manip_system.learning.encoder import soft_cutoff, spherical_harmonics9
+from manip_system.learning.encoder import _e3nn_sh9, soft_cutoff, spherical_harmonics9
 from manip_system.learning.equivariance import assert_bi_equivariant, bi_equivariance_errors
 from manip_system.learning.field import channel_gate
 
@@ -238,10 +238,8 @@ def _dense_scene_field(field, y, batch, temb, nodes):
 
 def test_spherical_harmonics_equal_e3nn_in_both_layouts():
     """The written-out harmonics are e3nn's (component normalisation, unnormalised input)."""
-    from e3nn import o3
-
     u = torch.randn(500, 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64) * 0.7
-    ref = o3.spherical_harmonics([0, 1, 2], u, normalize=False, normalization="component")
+    ref = _e3nn_sh9(u)
     Y, rows = spherical_harmonics9(u), spherical_harmonics9(u, by_row=True)
     assert Y.shape == (500, 9) and rows.shape == (9, 500) and rows.is_contiguous()
     assert float(ref.abs().max()) > 1.0
