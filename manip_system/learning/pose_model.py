@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from manip_system.core import types as core_types
+from manip_system.core.floor import check_floor, floor_clear
 from manip_system.core.paths import SHIPPED_CHECKPOINTS
 from manip_system.learning.arrangements import DemoArrangements, refine_releases
 from manip_system.learning.checkpoint import load_checkpoint
@@ -201,6 +202,8 @@ class PoseModel:
         grasp: core_types.PointCloud,
         num_samples: int = 10,
         seed: int = 0,
+        *,
+        floor_z: float | None = None,
     ) -> core_types.PoseProposals:
         """Sample, rank and return ``num_samples`` candidate poses of G in W, best first.
 
@@ -209,6 +212,11 @@ class PoseModel:
             grasp: grasp cloud O_e in G (``frame == "G"``), metres, M >= 1.
             num_samples: K, the number of candidates returned (>= 1).
             seed: the same seed gives the same proposals.
+            floor_z: the height in W of the table the scene stands on, if the caller knows it
+                (:mod:`manip_system.core.floor`): candidates whose grasp cloud goes through it
+                are ranked after all others (before and after refinement). None (the default):
+                the model alone, equivariant and blind to the table, which the scene cloud does
+                not show.
 
         Returns:
             :class:`~manip_system.core.types.PoseProposals` with ``X_WG [K, 4, 4]`` (float64,
@@ -221,6 +229,7 @@ class PoseModel:
         """
         _check_cloud(scene, "scene", "W")
         _check_cloud(grasp, "grasp", "G")
+        floor_z = check_floor(floor_z)
         if (
             isinstance(num_samples, bool)
             or not isinstance(num_samples, (int, np.integer))
@@ -241,23 +250,28 @@ class PoseModel:
             self.kernel,
             int(seed),
             templates=self.templates,
+            floor_z=floor_z,
         )
         info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
+        if floor_z is not None:
+            info["floor_z"] = floor_z
         out = core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
         if self.patches is None or self.refine == "off":
             return out
         return refined_proposals(out, scene.xyz, self.patches, alternate=self.refine == "alternate",
-                                 grasp_xyz_G=grasp.xyz)
+                                 grasp_xyz_G=grasp.xyz, floor_z=floor_z)
 
 
 def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
                       patches: DemoPatches | DemoArrangements, *, alternate: bool = False,
-                      grasp_xyz_G: np.ndarray | None = None) -> core_types.PoseProposals:
+                      grasp_xyz_G: np.ndarray | None = None, floor_z: float | None = None) -> core_types.PoseProposals:
     """``proposals`` refined on the demonstrations' geometry and ranked by the fit, best first:
     grasps on ``patches`` (:func:`~manip_system.learning.refine.refine_poses`), releases on
     arrangements (:func:`~manip_system.learning.arrangements.refine_releases`, which needs the
     grasp cloud ``grasp_xyz_G``). ``scores`` become ``-residual`` [m²], the sampler's scores move to
-    ``info["sampler_scores"]`` and the corrections to ``info["refine_shift_m"]`` / ``["refine_turn_rad"]``."""
+    ``info["sampler_scores"]`` and the corrections to ``info["refine_shift_m"]`` / ``["refine_turn_rad"]``.
+    Given ``floor_z`` (and ``grasp_xyz_G``), refined poses whose grasp cloud goes through the floor
+    (:func:`~manip_system.core.floor.floor_clear`) score 1 less and rank after the others."""
     t0 = time.perf_counter()
     if isinstance(patches, DemoArrangements):
         if grasp_xyz_G is None:
@@ -268,10 +282,13 @@ def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarr
     info = dict(proposals.info, sampler_scores=proposals.scores.tolist(), refine_shift_m=r.shift.tolist(),
                 refine_turn_rad=r.turn.tolist(), refine_patch=r.patch.tolist())
     info["refine_seconds"] = time.perf_counter() - t0
-    order = np.argsort(r.residual, kind="stable")
+    fit = np.asarray(r.residual, dtype=np.float64)
+    if floor_z is not None and grasp_xyz_G is not None:  # through the floor: 1 m² worse than any fit
+        fit = fit + (~floor_clear(r.X_WG, grasp_xyz_G, floor_z)).astype(np.float64)
+    order = np.argsort(fit, kind="stable")
     if not alternate:
         refined = core_types.PoseProposals(X_WG=r.X_WG, scores=proposals.scores, stage=proposals.stage, info=info)
-        return refined.take(order, scores=-r.residual[order])
+        return refined.take(order, scores=-fit[order])
     # the k-th best fit, then the sampler's k-th, ...: K of them, scores by rank
     K = len(proposals)
     rows = [(True, int(j)) for j in order]

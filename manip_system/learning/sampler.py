@@ -51,7 +51,11 @@ greedily by that score, skipping any within the cluster tolerance of one already
 representative per mode); when fewer than K modes exist, the skipped samples follow with their score
 minus 1 (so scores ≤ 0 mark duplicates of a better one). Samples whose grasp cloud stays farther
 than :attr:`SamplerConfig.max_contact_gap` from the scene cloud (:func:`contact_gaps`; lost samples
-floating off the scene) lose 2 more and rank last.
+floating off the scene) lose 2 more and rank last. Given the floor's height (the table top, which
+the scene cloud is cropped above: :mod:`manip_system.core.floor`), samples whose grasp cloud goes
+through it lose 2 as well, and during sampling such particles are turned over about their contact
+point (:func:`turned_over`, at t <= :attr:`SamplerConfig.floor_turn_t`): on raised, tilted trays
+most of the bottle place model's particles hang under the tray's plate, gripper through the table.
 """
 
 from __future__ import annotations
@@ -64,6 +68,7 @@ from typing import Literal, Protocol
 import numpy as np
 import torch
 
+from manip_system.core.floor import floor_clear
 from manip_system.learning import se3
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
@@ -128,6 +133,9 @@ class SamplerConfig:
         contact_radius: radius of the contact weighting [m] (as training's
             :attr:`~manip_system.learning.diffusion.DiffusionConfig.contact_radius`).
         reference_points: at most this many grasp points (a regular stride) weigh the centroids.
+        floor_turn_t: when the floor is known (``floor_z``), the particles whose grasp cloud goes
+            through it are turned over (:func:`turned_over`) before every step at times t up to
+            this (0 disables; the last stage's noise-free steps are not turned).
     """
 
     stages: tuple[SamplerStage, ...] = field(default_factory=_fast_stages)
@@ -149,6 +157,7 @@ class SamplerConfig:
     reference: Literal["contact", "origin"] = "contact"
     contact_radius: float = 0.03
     reference_points: int = 64
+    floor_turn_t: float = 0.3
 
     def __post_init__(self) -> None:
         if len(self.stages) == 0 or not all(isinstance(s, SamplerStage) for s in self.stages):
@@ -173,11 +182,13 @@ class SamplerConfig:
             "residual_cap",
             "template_weight",
             "max_contact_gap",
+            "floor_turn_t",
         ):
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
             zero_ok = (
-                "noise_scale", "init_margin", "max_contact_gap", "residual_weight", "template_weight"
+                "noise_scale", "init_margin", "max_contact_gap", "residual_weight", "template_weight",
+                "floor_turn_t",
             )
             if not ok or v < 0 or (v == 0 and name not in zero_ok):
                 raise ValueError(f"SamplerConfig.{name} must be a finite number > 0, got {v!r}")
@@ -303,6 +314,35 @@ def _about(x_c: Tensor) -> Tensor:
     return T
 
 
+def turned_over(X: Tensor, grasp_xyz: Tensor, floor_z: float, tree: object | None = None,
+                ref_xyz: Tensor | None = None, radius: float = 0.03) -> Tensor:
+    """``X [P, 4, 4]`` with every pose whose grasp cloud ``grasp_xyz [M, 3]`` (in G) goes through
+    the floor (:func:`~manip_system.core.floor.floor_clear`) turned by π about a horizontal axis
+    through its contact point: the :func:`contact_centroids` of ``ref_xyz`` against the scene's
+    ``tree`` (without a tree, the grasp cloud's centroid). The axis is horizontal and across z_G,
+    so z_G's vertical part changes sign: a held object hanging under a plate with the gripper
+    through the table stands on it instead, from the same contact."""
+    clear = floor_clear(X.numpy(), grasp_xyz.numpy(), floor_z)
+    rows = torch.as_tensor(np.flatnonzero(~clear))
+    if len(rows) == 0:
+        return X
+    X = X.clone()
+    Xr = X[rows]
+    x_c = (contact_centroids(Xr, tree, ref_xyz, radius) if tree is not None and ref_xyz is not None
+           else grasp_xyz.mean(0).expand(len(rows), 3))
+    p_c = torch.einsum("pij,pj->pi", Xr[:, :3, :3], x_c) + Xr[:, :3, 3]
+    e_z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    u = torch.linalg.cross(Xr[:, :3, 2], e_z.expand_as(p_c), dim=-1)
+    n = u.norm(dim=-1, keepdim=True)
+    u = torch.where(n > 1e-6, u / n.clamp(min=1e-12), torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+    R = 2 * u[:, :, None] * u[:, None, :] - torch.eye(3, dtype=torch.float64)  # rotation by π about u
+    T = torch.eye(4, dtype=torch.float64).repeat(len(rows), 1, 1)
+    T[:, :3, :3] = R
+    T[:, :3, 3] = p_c - torch.einsum("pij,pj->pi", R, p_c)
+    X[rows] = T @ Xr
+    return X
+
+
 @torch.no_grad()
 def langevin(
     model: ScoreFunction,
@@ -316,6 +356,7 @@ def langevin(
     scene_xyz: Tensor | None = None,
     grasp_xyz: Tensor | None = None,
     trajectory: list[Tensor] | None = None,
+    floor_z: float | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Run the annealed Langevin schedule from poses ``X [P, 4, 4]`` (float64, CPU).
 
@@ -338,6 +379,8 @@ def langevin(
             contact reference points. Without them, or with ``reference="origin"``, x_c = 0.
         trajectory: if given, the poses ``[P, 4, 4]`` before the first and after every step are
             appended to it (for inspecting the denoising paths).
+        floor_z: the floor's height in W, or None: with it (and ``grasp_xyz``), particles through
+            the floor are turned over before the steps at t <= :attr:`SamplerConfig.floor_turn_t`.
 
     Returns:
         ``(X [P, 4, 4] float64, s_omega [P, 3], s_v [P, 3])``: final poses and the last score
@@ -388,9 +431,12 @@ def langevin(
     if trajectory is not None:
         trajectory.append(X.clone())
 
+    g_all = None if grasp_xyz is None else grasp_xyz.detach().to("cpu", torch.float64)
     s_w = s_v = torch.zeros(P, 3, dtype=torch.float64)
     n2 = config.noise_scale**2
     for t, t_next in config.step_times():
+        if floor_z is not None and g_all is not None and t <= config.floor_turn_t:
+            X = turned_over(X, g_all, floor_z, tree, g_ref, config.contact_radius)
         (w0, v0), (w1, v1) = var(t), var(t_next)
         if config.method == "langevin":
             lam = config.step_scale
@@ -453,6 +499,7 @@ def rank(
     config: SamplerConfig,
     gaps: Tensor | None = None,
     energy: Tensor | None = None,
+    through_floor: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
     """Rank samples by cluster density, score residual and template energy (see the module
     docstring); keep ``k``.
@@ -467,6 +514,9 @@ def rank(
         energy: optional ``[P]`` :func:`~manip_system.learning.templates.template_energy`; a
             sample earns ``γ (c − min(E / median E, c))`` more (γ =
             :attr:`SamplerConfig.template_weight`), the median over samples within the gap limit.
+        through_floor: optional ``[P]`` bool, samples whose grasp cloud goes through the floor
+            (:func:`~manip_system.core.floor.floor_clear`); they lose 2 as well and rank after every
+            sample that does not. They leave the medians and every other sample's score as they are.
 
     Returns:
         ``(index [k] into X, scores [k] non-increasing, info)``; info has ``distinct`` (modes
@@ -492,6 +542,10 @@ def rank(
         score = score + g * (c - _relative(energy, far, c))
         norm += g * c
     score = score / norm - 2.0 * far.to(torch.float64)
+    if through_floor is not None:
+        if tuple(through_floor.shape) != (P,):
+            raise ValueError(f"through_floor must be [{P}] like X, got {tuple(through_floor.shape)}")
+        score = score - 2.0 * through_floor.to(torch.float64)
     order = torch.argsort(score, descending=True, stable=True).tolist()
     taken: list[int] = []
     skipped: list[int] = []
@@ -507,6 +561,8 @@ def rank(
     info = {"distinct": distinct, "density": float(frac[idx[0]])}
     if gaps is not None:
         info["within_contact_gap"] = int((gaps <= config.max_contact_gap).sum())
+    if through_floor is not None:
+        info["through_floor"] = int(through_floor.sum())
     return torch.tensor(idx), out, info
 
 
@@ -522,9 +578,11 @@ def rank_samples(
     config: SamplerConfig,
     kernel: KernelConfig,
     templates: DemoTemplates | None = None,
+    floor_z: float | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
     """:func:`rank` the final samples of :func:`langevin` (``X``, last score ``s_omega, s_v``) with
-    their contact gaps, score residuals and, given ``templates``, template energies.
+    their contact gaps, score residuals and, given ``templates``, template energies; given
+    ``floor_z`` (the table top's height in W), samples whose grasp cloud goes through it rank last.
 
     With templates that recorded their demonstrations' approach, ``info["approach_hint_W"]`` holds
     each returned candidate's approach direction carried over from its best-matching template
@@ -534,7 +592,11 @@ def rank_samples(
     energy = match = None
     if templates is not None and config.template_weight > 0:
         energy, match = template_match(model, encoding, X, templates)
-    idx, scores, info = rank(X, res, k, config, gaps, energy)
+    through = None
+    if floor_z is not None:
+        clear = floor_clear(X.numpy(), grasp_xyz.detach().to("cpu", torch.float64).numpy(), floor_z)
+        through = torch.as_tensor(~clear)
+    idx, scores, info = rank(X, res, k, config, gaps, energy, through)
     if energy is not None:
         info["template_energy"] = [round(float(energy[i]), 4) for i in idx]
         approach = transferred_approach(X[idx], templates, match[idx])
@@ -554,6 +616,7 @@ def sample_poses(
     *,
     trajectory: list[Tensor] | None = None,
     templates: DemoTemplates | None = None,
+    floor_z: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Encode once, sample ``max(k, num_particles)`` poses, rank, and return the best ``k``.
 
@@ -567,6 +630,9 @@ def sample_poses(
             (:func:`langevin`); ``info["index"]`` says which particles were returned.
         templates: demonstration templates of the model; the ranking then adds the template-energy
             bonus (the model must have ``scene_descriptors``).
+        floor_z: the floor's height in W (:mod:`manip_system.core.floor`), or None (unknown):
+            particles whose grasp cloud goes through it are turned over while they are sampled
+            (:func:`turned_over`), and those still through it at the end rank after all others.
 
     Returns:
         ``(X_WG [k, 4, 4] float64 numpy, scores [k] best first, info)`` with timings.
@@ -590,9 +656,10 @@ def sample_poses(
         scene_xyz=scene.xyz,
         grasp_xyz=grasp.xyz,
         trajectory=trajectory,
+        floor_z=floor_z,
     )
     idx, scores, info = rank_samples(
-        model, enc, X, s_w, s_v, scene.xyz, grasp.xyz, int(k), config, kernel, templates
+        model, enc, X, s_w, s_v, scene.xyz, grasp.xyz, int(k), config, kernel, templates, floor_z
     )
     t2 = time.perf_counter()
     info.update(

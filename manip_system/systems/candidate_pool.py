@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from manip_system.core.floor import floor_clear
 from manip_system.core.types import PoseProposals
 from manip_system.systems.held_body import BODY_MARGIN, fit_body, fit_hole, thread_on_peg
 from manip_system.systems.release_seat import beyond_fingers, held_axis, seat, turned_over
@@ -32,15 +33,6 @@ from manip_system.systems.release_turns import peg_axis, refine_axis
 if TYPE_CHECKING:  # the supervisor imports this module
     from manip_system.planning.planner import Planner
     from manip_system.systems.supervisor_config import SupervisorConfig
-
-
-def floor_clear(X_WG: np.ndarray, grasp_xyz_G: np.ndarray, floor_z: float | None, margin: float) -> np.ndarray:
-    """``[K]`` bool: whether the grasp cloud at each pose ``X_WG [K, 4, 4]`` stays above the floor
-    (no point lower than ``margin`` under ``floor_z``; all True without a floor or a cloud)."""
-    if floor_z is None or len(grasp_xyz_G) == 0:
-        return np.ones(len(X_WG), dtype=bool)
-    low = np.min(np.einsum("kj,mj->km", X_WG[:, 2, :3], grasp_xyz_G), axis=1) + X_WG[:, 2, 3]
-    return low >= floor_z - margin
 
 
 def above_floor(proposals: PoseProposals, grasp_xyz_G: np.ndarray, config: SupervisorConfig,

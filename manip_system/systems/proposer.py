@@ -31,6 +31,9 @@ class Proposer(Protocol):
                 seed: int = 0) -> PoseProposals: ...
 
 
+#: A proposer asked with a known floor also takes ``propose(..., floor_z=z)`` (as ``PoseModel`` does).
+
+
 @dataclass(frozen=True)
 class ProposalRequest:
     """What the supervisor asks the proposer for.
@@ -42,6 +45,8 @@ class ProposalRequest:
         seed: sampler seed.
         num_samples: K, the number of candidates wanted.
         uid: unique per request within a process (new requests get new ids automatically).
+        floor_z: the table top's height in W, passed on as ``propose(..., floor_z=...)`` so that
+            candidates through it rank last (:mod:`manip_system.core.floor`); None: not passed.
     """
 
     stage: str
@@ -50,6 +55,7 @@ class ProposalRequest:
     seed: int = 0
     num_samples: int = 10
     uid: int = field(default_factory=lambda: next(_REQUEST_IDS))
+    floor_z: float | None = None
 
     def __post_init__(self) -> None:
         if self.stage not in ("pick", "place"):
@@ -116,8 +122,9 @@ class PoseProposer(LeafSystem):
         t0 = time.perf_counter()
         self.num_calls += 1
         try:
+            floor = {} if request.floor_z is None else {"floor_z": request.floor_z}
             out = self.proposers[request.stage].propose(request.scene, request.grasp, request.num_samples,
-                                                        request.seed)
+                                                        request.seed, **floor)
             if not isinstance(out, PoseProposals):
                 raise ValueError(f"the {request.stage} proposer returned {type(out).__name__}, not PoseProposals")
             result = ProposalResult(request.uid, out, time.perf_counter() - t0)

@@ -450,7 +450,7 @@ class Supervisor(LeafSystem):
                 return self._finish(s, t, Outcome.EMPTY_CLOUD, f"place observation has {len(obs.scene)} scene "
                                     f"and {len(obs.grasp)} grasp points")
             req = ProposalRequest("place", obs.scene, obs.grasp, cfg.seed + 1000 * s.attempt + 1,
-                                  self._num_asked)
+                                  self._num_asked, floor_z=self.floor_z if cfg.place_propose_floor else None)
             return self._goto(s, P.PROPOSE_PLACE, t, scene=obs.scene, grasp=obs.grasp, proposal_request=req)
 
         if s.phase is P.PROPOSE_PLACE:

@@ -111,6 +111,11 @@ class SupervisorConfig:
             off a valid one, and in 2 of them a lower-ranked release seated within 0.5 cm and 1.2
             degrees of one (``bench propose --as-stack``).
         place_seat_clearance: the base's height above the support at a seated release [m].
+        place_propose_floor: ask the place proposer with the floor (``Supervisor(floor_z=...)``),
+            so that its samples through the table are turned over while they are sampled and rank
+            last (:mod:`manip_system.core.floor`). Off by default, set for the bottle by
+            ``default_supervisor_config``: on raised, tilted trays the bottle place model's samples
+            mostly hang under the tray's plate, the gripper through the table.
         place_down_cone_deg: place candidates whose approach axis z_G lies more than this many
             degrees from straight down are planned after the others, and only the first
             ``num_candidates`` above the floor in that order are kept; None (the default) keeps the
@@ -158,6 +163,7 @@ class SupervisorConfig:
     place_seat: bool = False
     place_seated_first: bool = True
     place_seat_clearance: float = 0.005
+    place_propose_floor: bool = False
     place_down_cone_deg: float | None = None
     place_energy_ratio: float | None = 3.0
     motion_slack: float = 5.0

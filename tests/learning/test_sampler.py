@@ -23,6 +23,7 @@ from manip_system.learning.sampler import (
     rank,
     sample_poses,
     score_residual,
+    turned_over,
 )
 from manip_system.learning.schedules import SamplerStage
 
@@ -344,3 +345,68 @@ def test_initial_poses_move_with_the_scene() -> None:
     assert bool(
         (local >= box.amin(0) - 0.05 - 1e-12).all() and (local <= box.amax(0) + 0.05 + 1e-12).all()
     )
+
+
+def test_rank_puts_samples_through_the_floor_last_and_leaves_the_others() -> None:
+    X, _ = _three_clusters()
+    res = torch.linspace(0.5, 1.5, 10, dtype=torch.float64)
+    cfg = SamplerConfig()
+    idx0, s0, _ = rank(X, res, 10, cfg)
+    through = torch.zeros(10, dtype=torch.bool)
+    through[3:9] = True  # the densest cluster goes through the floor
+    idx, s, info = rank(X, res, 10, cfg, through_floor=through)
+    assert set(idx[:4].tolist()) == {0, 1, 2, 9} and set(idx[4:].tolist()) == set(range(3, 9))
+    assert bool((s[:-1] >= s[1:]).all()) and bool((s[4:] < -1).all()) and info["through_floor"] == 6
+    # the others keep their scores exactly: no median or density moves
+    before = dict(zip(idx0.tolist(), s0.tolist()))
+    for i, v in zip(idx[:4].tolist(), s[:4].tolist()):
+        assert v == pytest.approx(before[i] + (1.0 if before[i] < 0 and v >= 0 else 0.0), abs=1e-12) or v == before[i]
+    with pytest.raises(ValueError, match="through_floor must be"):
+        rank(X, res, 5, cfg, through_floor=through[:9])
+
+
+def test_turned_over_stands_a_hanging_pose_on_its_contact() -> None:
+    # a 'bottle' along +z_G from G (cap) to 0.2 m (base); the scene is a plate at z = 0.10
+    grasp = torch.stack([torch.zeros(41), torch.zeros(41), torch.linspace(0.0, 0.2, 41)], 1).double()
+    plate = torch.tensor([[x, y, 0.10] for x in np.linspace(-0.1, 0.1, 21) for y in np.linspace(-0.1, 0.1, 21)],
+                         dtype=torch.float64)
+    from scipy.spatial import cKDTree
+
+    X = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+    X[0, :3, 3] = torch.tensor([0.0, 0.0, 0.30])  # right: z_G down, base on the plate
+    X[0, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+    X[1, :3, 3] = torch.tensor([0.0, 0.0, -0.09])  # mirrored: z_G up, base at the plate, G under the table
+    out = turned_over(X, grasp, 0.0, cKDTree(plate.numpy()), grasp, 0.01)
+    assert torch.equal(out[0], X[0])  # clear of the floor: untouched
+    R = out[1, :3, :3]
+    assert torch.allclose(R @ R.T, torch.eye(3, dtype=torch.float64), atol=1e-12)
+    assert float(R[2, 2]) == pytest.approx(-1.0, abs=1e-12)  # z_G now points down
+    pts = grasp @ R.T + out[1, :3, 3]
+    assert float(pts[:, 2].min()) == pytest.approx(0.09, abs=0.006)  # the base stays at the plate
+    assert float(pts[:, 2].max()) == pytest.approx(0.29, abs=0.006)  # the gripper above it
+    # the contact point (the base's points near the plate) does not move
+    near = (grasp @ X[1, :3, :3].T + X[1, :3, 3] - torch.tensor([0.0, 0.0, 0.10])).norm(dim=1) < 0.01
+    assert torch.allclose(pts[near].mean(0), (grasp @ X[1, :3, :3].T + X[1, :3, 3])[near].mean(0), atol=2e-3)
+
+
+def test_sample_poses_with_a_floor_ranks_the_mode_through_it_last(setup) -> None:
+    scene, grasp, two = setup
+    modes = two.clone()
+    modes[1, 2, 3] -= 0.08  # the second mode 8 cm lower
+    model = AnalyticScore(scene.xyz, modes, kernel=KERNEL)
+    g = grasp.xyz.numpy()
+
+    def low(P: np.ndarray) -> float:
+        return float((g @ P[:3, :3].T + P[:3, 3])[:, 2].min())
+
+    lows = [low(m) for m in modes.numpy()]
+    floor = (lows[0] + lows[1]) / 2 + 0.01  # the lower mode goes through it, the other does not
+    keep = int(np.argmax(lows))
+    X, scores, info = sample_poses(model, scene, grasp, 10, FAST, KERNEL, seed=0, floor_z=floor)
+    clear = [low(P) >= floor - 0.01 for P in X]
+    n = sum(clear)
+    assert n >= 1 and clear == [True] * n + [False] * (10 - n)  # the clear ones first
+    assert accuracy(X[:1], modes[keep:keep + 1].numpy(), translation=0.005, rotation_deg=2.0)[0]
+    assert bool((np.diff(scores) <= 0).all()) and info["through_floor"] >= 10 - n
+    X_free, _, _ = sample_poses(model, scene, grasp, 10, FAST, KERNEL, seed=0)
+    assert not all(low(P) >= floor - 0.01 for P in X_free)  # without the floor some go through it

@@ -60,6 +60,28 @@ def test_proposer_answers_each_request_once_and_routes_by_stage():
     assert out.proposals.stage == "place"
 
 
+def test_a_request_with_the_floor_passes_it_on_and_the_bottle_asks_with_it():
+    seen = []
+
+    class Floored:
+        def propose(self, scene, grasp, num_samples=10, seed=0, *, floor_z=None):
+            seen.append(floor_z)
+            return PoseProposals(_poses(num_samples, 0.5), -np.arange(num_samples, dtype=float), "place")
+
+    system = PoseProposer(FixedProposer(_poses(2, 0.5)), Floored())
+    scene, grasp = _clouds()
+    system.propose(ProposalRequest("place", scene, grasp, num_samples=3, floor_z=0.02))
+    system.propose(ProposalRequest("place", scene, grasp, num_samples=3))
+    assert seen == [0.02, None]
+    # a proposer without the keyword is still asked without it when no floor is given
+    plain = PoseProposer(FixedProposer(_poses(2, 0.5)), FixedProposer(_poses(2, 0.7), "place"))
+    assert plain.propose(ProposalRequest("place", scene, grasp, num_samples=2)).proposals is not None
+    from manip_system.systems.full_stack import default_supervisor_config
+
+    assert default_supervisor_config("bottle_on_tray").place_propose_floor
+    assert not default_supervisor_config("mug_on_hanger").place_propose_floor
+
+
 def test_proposer_errors_become_results():
     class Broken:
         def propose(self, scene, grasp, num_samples=10, seed=0):
