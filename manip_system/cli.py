@@ -60,10 +60,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
             kwargs["threads"] = args.threads
         if args.as_stack:
             kwargs["as_stack"] = True
+        if args.no_floor:
+            kwargs["floor"] = False
     elif (args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints or args.threads
-          or args.as_stack):
+          or args.as_stack or args.no_floor):
         raise CliError(
-            "--task, --split, --stage, --scenes, --checkpoints, --threads and --as-stack apply to "
+            "--task, --split, --stage, --scenes, --checkpoints, --threads, --as-stack and --no-floor apply to "
             "`bench propose` only"
         )
     result = _load(BENCHMARKS[args.name][0])(**kwargs)
@@ -314,6 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--as-stack", action="store_true",
                        help="propose: also score the candidate the full stack would try first (seated, above "
                             "the table, from above first: stack_top1)")
+    bench.add_argument("--no-floor", action="store_true",
+                       help="propose: the models' own proposals without the table top's height (by default "
+                            "they are told it, as the bottle's full stack tells its place model)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -11,6 +11,11 @@ it within the limits at which released mugs were seen to hang (``report["mug_rel
 :func:`~manip_system.eval.targets.mug_place_error`); ``top1_exact_release`` is its top-1 against the
 four exact threaded releases alone.
 
+By default the models are told the table top's height (``propose(..., floor_z=...)``), which the
+scene cloud is cropped above: candidates through the table are turned over while sampled and
+ranked last (:mod:`manip_system.core.floor`). ``floor=False`` (``--no-floor``) scores the
+models alone, equivariant and blind to the table; ``report["floor_z"]`` says which.
+
 With ``as_stack``, each stage is also scored as the full stack would use it
 (:mod:`manip_system.systems.candidate_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
 the stack asks for ``proposal_pool`` candidates, seats bottle releases on the support the clouds
@@ -131,6 +136,7 @@ def run(
     seed: int = 0,
     threads: int | None = None,
     as_stack: bool = False,
+    floor: bool = True,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Evaluate the pick and place models of ``task`` on held-out scenes of each split.
@@ -150,6 +156,9 @@ def run(
             two cores took a median 12.5 s a call against about 1.5 s.
         as_stack: also score each stage's candidates as the full stack would plan them
             (``stack_top1``, ``stack_top10_coverage``, ...; see the module's docstring).
+        floor: tell the models the table top's height (``propose(..., floor_z=...)``: candidates
+            through the table turned over and ranked last, :mod:`manip_system.core.floor`); False:
+            the models alone, blind to the table. ``report["floor_z"]`` records which.
         progress: show progress bars while scenes are collected.
 
     Returns:
@@ -165,7 +174,7 @@ def run(
         torch.set_num_threads(threads)
     try:  # the thread count is process-wide: give the caller's back
         return _evaluate(task, scenes, splits, stages, checkpoints, Path(cache), num_candidates, seed, as_stack,
-                         progress)
+                         TableSpec().top_z if floor else None, progress)
     finally:
         torch.set_num_threads(previous)
 
@@ -180,12 +189,13 @@ def _evaluate(
     num_candidates: int,
     seed: int,
     as_stack: bool,
+    floor_z: float | None,
     progress: bool,
 ) -> dict[str, Any]:
     """The body of :func:`run`, its arguments checked."""
     models = load_task_models(task, checkpoints, stages=tuple(stages))
     stack = _StackView(task, num_candidates) if as_stack else None
-    report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "splits": {}}
+    report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "floor_z": floor_z, "splits": {}}
     if task == "mug_on_hanger" and "place" in stages:
         report["mug_releases"] = {"slide_m": [-targets.MUG_HANG_BACK, targets.MUG_HANG_SLIDE],
                                   "swing_deg": float(np.degrees(targets.MUG_HANG_SWING))}
@@ -198,11 +208,11 @@ def _evaluate(
             for i, demo in enumerate(demos):
                 s = demo.stage(stage)
                 t0 = time.perf_counter()
-                props = model.propose(s.scene, s.grasp, num_candidates, seed + i)
+                props = model.propose(s.scene, s.grasp, num_candidates, seed + i, floor_z=floor_z)
                 times.append(time.perf_counter() - t0)
                 raw.add(demo, props.X_WG)
                 if stack is not None:  # as the task's full stack proposes by default
-                    pool = stack.proposer(model).propose(s.scene, s.grasp, stack.pool_size, seed + i)
+                    pool = stack.pool(model, s.scene, s.grasp, seed + i)
                     stacked.add(demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
             res[stage] = {**raw.summary(), "scenes": len(demos)}
             if stack is not None:
@@ -298,7 +308,8 @@ class _Scores:
 
 #: The supervisor settings :class:`_StackView` uses (recorded in the report).
 _STACK_FIELDS = ("num_candidates", "proposal_pool", "floor_margin", "pick_off_center", "place_seat",
-                 "place_seated_first", "place_seat_clearance", "place_down_cone_deg", "place_thread_hole")
+                 "place_seated_first", "place_seat_clearance", "place_down_cone_deg", "place_thread_hole",
+                 "place_propose_floor")
 
 
 class _StackView:
@@ -321,9 +332,12 @@ class _StackView:
         self.floor_z = TableSpec().top_z
         self._planner = None
 
-    def proposer(self, model):
-        """``model`` as the task's full stack proposes with it by default (its refinement)."""
-        return model.with_refinement(self.pick_refinement if model.stage == "pick" else self.place_refinement)
+    def pool(self, model, scene, grasp, seed: int):
+        """The pool of candidates the task's full stack asks ``model`` for by default (its
+        refinement; the floor where the supervisor passes it, ``place_propose_floor``)."""
+        refine = self.pick_refinement if model.stage == "pick" else self.place_refinement
+        floor = self.floor_z if model.stage == "place" and self.config.place_propose_floor else None
+        return model.with_refinement(refine).propose(scene, grasp, self.pool_size, seed, floor_z=floor)
 
     def planner(self):
         if self._planner is None:

@@ -214,9 +214,11 @@ class PoseModel:
             seed: the same seed gives the same proposals.
             floor_z: the height in W of the table the scene stands on, if the caller knows it
                 (:mod:`manip_system.core.floor`): candidates whose grasp cloud goes through it
-                are ranked after all others (before and after refinement). None (the default):
-                the model alone, equivariant and blind to the table, which the scene cloud does
-                not show.
+                are ranked after all others (before and after refinement), and a place model's
+                particles through it are turned over about their contact while sampled (a
+                release mirrored under a raised tray's plate stands on it instead; a grasp
+                through the table has no such mirror). None (the default): the model alone,
+                equivariant and blind to the table, which the scene cloud does not show.
 
         Returns:
             :class:`~manip_system.core.types.PoseProposals` with ``X_WG [K, 4, 4]`` (float64,
@@ -251,6 +253,7 @@ class PoseModel:
             int(seed),
             templates=self.templates,
             floor_z=floor_z,
+            turn_over=self.stage == "place",
         )
         info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
         if floor_z is not None:

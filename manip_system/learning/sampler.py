@@ -617,6 +617,7 @@ def sample_poses(
     trajectory: list[Tensor] | None = None,
     templates: DemoTemplates | None = None,
     floor_z: float | None = None,
+    turn_over: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Encode once, sample ``max(k, num_particles)`` poses, rank, and return the best ``k``.
 
@@ -632,7 +633,10 @@ def sample_poses(
             bonus (the model must have ``scene_descriptors``).
         floor_z: the floor's height in W (:mod:`manip_system.core.floor`), or None (unknown):
             particles whose grasp cloud goes through it are turned over while they are sampled
-            (:func:`turned_over`), and those still through it at the end rank after all others.
+            (:func:`turned_over`, with ``turn_over``), and those still through it at the end rank
+            after all others.
+        turn_over: whether particles through the floor are turned over while sampled (the
+            :class:`~manip_system.learning.pose_model.PoseModel` does it for releases only).
 
     Returns:
         ``(X_WG [k, 4, 4] float64 numpy, scores [k] best first, info)`` with timings.
@@ -656,7 +660,7 @@ def sample_poses(
         scene_xyz=scene.xyz,
         grasp_xyz=grasp.xyz,
         trajectory=trajectory,
-        floor_z=floor_z,
+        floor_z=floor_z if turn_over else None,
     )
     idx, scores, info = rank_samples(
         model, enc, X, s_w, s_v, scene.xyz, grasp.xyz, int(k), config, kernel, templates, floor_z
