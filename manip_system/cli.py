@@ -60,12 +60,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
             kwargs["threads"] = args.threads
         if args.as_stack:
             kwargs["as_stack"] = True
-        if args.no_floor:
-            kwargs["floor"] = False
+        if args.floor:
+            kwargs["floor"] = True
     elif (args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints or args.threads
-          or args.as_stack or args.no_floor):
+          or args.as_stack or args.floor):
         raise CliError(
-            "--task, --split, --stage, --scenes, --checkpoints, --threads, --as-stack and --no-floor apply to "
+            "--task, --split, --stage, --scenes, --checkpoints, --threads, --as-stack and --floor apply to "
             "`bench propose` only"
         )
     result = _load(BENCHMARKS[args.name][0])(**kwargs)
@@ -316,9 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--as-stack", action="store_true",
                        help="propose: also score the candidate the full stack would try first (seated, above "
                             "the table, from above first: stack_top1)")
-    bench.add_argument("--no-floor", action="store_true",
-                       help="propose: the models' own proposals without the table top's height (by default "
-                            "they are told it, as the bottle's full stack tells its place model)")
+    bench.add_argument("--floor", action="store_true",
+                       help="propose: tell the models the table top's height (candidates through the table "
+                            "turned over and ranked last); by default they are scored alone, blind to it")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -11,10 +11,10 @@ it within the limits at which released mugs were seen to hang (``report["mug_rel
 :func:`~manip_system.eval.targets.mug_place_error`); ``top1_exact_release`` is its top-1 against the
 four exact threaded releases alone.
 
-By default the models are told the table top's height (``propose(..., floor_z=...)``), which the
-scene cloud is cropped above: candidates through the table are turned over while sampled and
-ranked last (:mod:`manip_system.core.floor`). ``floor=False`` (``--no-floor``) scores the
-models alone, equivariant and blind to the table; ``report["floor_z"]`` says which.
+The models are scored alone, equivariant and blind to the table, which the scene cloud is cropped
+above. With ``floor`` (``--floor``) they are told the table top's height (``propose(...,
+floor_z=...)``): candidates through the table are turned over while sampled (place models) and
+ranked last (:mod:`manip_system.core.floor`); ``report["floor_z"]`` says which.
 
 With ``as_stack``, each stage is also scored as the full stack would use it
 (:mod:`manip_system.systems.candidate_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
@@ -136,7 +136,7 @@ def run(
     seed: int = 0,
     threads: int | None = None,
     as_stack: bool = False,
-    floor: bool = True,
+    floor: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Evaluate the pick and place models of ``task`` on held-out scenes of each split.
@@ -157,8 +157,8 @@ def run(
         as_stack: also score each stage's candidates as the full stack would plan them
             (``stack_top1``, ``stack_top10_coverage``, ...; see the module's docstring).
         floor: tell the models the table top's height (``propose(..., floor_z=...)``: candidates
-            through the table turned over and ranked last, :mod:`manip_system.core.floor`); False:
-            the models alone, blind to the table. ``report["floor_z"]`` records which.
+            through the table turned over and ranked last, :mod:`manip_system.core.floor`); False
+            (the default): the models alone, blind to the table. ``report["floor_z"]`` records which.
         progress: show progress bars while scenes are collected.
 
     Returns:

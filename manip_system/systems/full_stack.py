@@ -212,16 +212,15 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     and not let go while a regrasp is left (``place_need_peg``: at e278d0e, on the 10 learned mug
     episodes of 250 that let go of one, 4 gained, 717, 723, 618, 641, and 2 lost, 725, 730) and
     turns up to 90 degrees once nothing else has a plan (``place_last_turns_deg``), for
-    the bottle the release seated on the tray's floor (``place_seat``), its place proposals asked
-    with the floor (``place_propose_floor``) and the pick candidates left off the middle of the
-    pads planned last (``pick_off_center``)."""
+    the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
+    left off the middle of the pads planned last (``pick_off_center``)."""
     if task == "mug_on_hanger":
         return SupervisorConfig(place_max_inside=MUG_PLACE_MAX_INSIDE, place_down_cone_deg=MUG_PLACE_DOWN_CONE_DEG,
                                 place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M,
                                 place_thread_hole=MUG_PLACE_THREAD_HOLE, place_peg_cone_deg=MUG_PLACE_PEG_CONE_DEG,
                                 place_peg_preplace=MUG_PLACE_PEG_PREPLACE, place_need_peg=True,
                                 place_last_turns_deg=MUG_PLACE_LAST_TURNS_DEG)
-    return SupervisorConfig(place_seat=True, pick_off_center=BOTTLE_PICK_OFF_CENTER, place_propose_floor=True)
+    return SupervisorConfig(place_seat=True, pick_off_center=BOTTLE_PICK_OFF_CENTER)
 
 
 def station_planner(station: Station, config: PlannerConfig) -> Planner:

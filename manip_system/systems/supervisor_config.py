@@ -113,9 +113,10 @@ class SupervisorConfig:
         place_seat_clearance: the base's height above the support at a seated release [m].
         place_propose_floor: ask the place proposer with the floor (``Supervisor(floor_z=...)``),
             so that its samples through the table are turned over while they are sampled and rank
-            last (:mod:`manip_system.core.floor`). Off by default, set for the bottle by
-            ``default_supervisor_config``: on raised, tilted trays the bottle place model's samples
-            mostly hang under the tray's plate, the gripper through the table.
+            last (:mod:`manip_system.core.floor`). Off: with it on for the bottle (at 81039d4),
+            all combined 608, whose 30 releases had all gone below the floor, placed, but over
+            four splits 5 episodes were lost and 3 gained (docs/measured.md), the stack's own
+            floor test and seating already turning such releases over.
         place_down_cone_deg: place candidates whose approach axis z_G lies more than this many
             degrees from straight down are planned after the others, and only the first
             ``num_candidates`` above the floor in that order are kept; None (the default) keeps the

@@ -83,7 +83,7 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     assert report["stack"]["pick_refinement"] == {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}[task]
     assert report["stack"]["place_refinement"] == "off"
     assert config["place_seat"] is (task == "bottle_on_tray") and config["place_thread_hole"] is (task != "bottle_on_tray")
-    assert config["place_propose_floor"] is (task == "bottle_on_tray") and report["floor_z"] == 0.0
+    assert config["place_propose_floor"] is False and report["floor_z"] is None
 
 
 def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys) -> None:
@@ -103,7 +103,7 @@ def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
     for other in (["--checkpoints", str(only_pick)], ["--stage", "pick"], ["--threads", "1"], ["--as-stack"],
-                  ["--no-floor"]):
+                  ["--floor"]):
         assert main(["bench", "sim", *other]) == 2
         assert "apply to `bench propose` only" in capsys.readouterr().err
 
@@ -123,7 +123,7 @@ def test_bench_cli_stage_and_checkpoints_reach_the_report(tmp_path: Path, monkey
     assert seen == {"task": "bottle_on_tray", "scenes": 3, "progress": False, "splits": ("default",),
                     "stages": ("place",), "checkpoints": str(tmp_path), "threads": 1, "as_stack": True}
     seen.clear()
-    assert main(argv + ["--no-floor"]) == 0 and seen["floor"] is False
+    assert main(argv + ["--floor"]) == 0 and seen["floor"] is True
     capsys.readouterr()
     # without --json: a table, one row per split and stage
     report = {"task": "bottle_on_tray", "scenes_per_split": 3, "num_candidates": 10, "propose_seconds": 1.25,

@@ -60,7 +60,7 @@ def test_proposer_answers_each_request_once_and_routes_by_stage():
     assert out.proposals.stage == "place"
 
 
-def test_a_request_with_the_floor_passes_it_on_and_the_bottle_asks_with_it():
+def test_a_request_with_the_floor_passes_it_on():
     seen = []
 
     class Floored:
@@ -78,8 +78,7 @@ def test_a_request_with_the_floor_passes_it_on_and_the_bottle_asks_with_it():
     assert plain.propose(ProposalRequest("place", scene, grasp, num_samples=2)).proposals is not None
     from manip_system.systems.full_stack import default_supervisor_config
 
-    assert default_supervisor_config("bottle_on_tray").place_propose_floor
-    assert not default_supervisor_config("mug_on_hanger").place_propose_floor
+    assert not any(default_supervisor_config(t).place_propose_floor for t in ("bottle_on_tray", "mug_on_hanger"))
 
 
 def test_proposer_errors_become_results():
