@@ -54,8 +54,9 @@ than :attr:`SamplerConfig.max_contact_gap` from the scene cloud (:func:`contact_
 floating off the scene) lose 2 more and rank last. Given the floor's height (the table top, which
 the scene cloud is cropped above: :mod:`manip_system.core.floor`), samples whose grasp cloud goes
 through it lose 2 as well, and during sampling such particles are turned over about their contact
-point (:func:`turned_over`, at t <= :attr:`SamplerConfig.floor_turn_t`): on raised, tilted trays
-most of the bottle place model's particles hang under the tray's plate, gripper through the table.
+point (:func:`turned_over`, at t <= :attr:`SamplerConfig.floor_turn_t`): on the raised, tilted
+trays of 10 held-out all-combined scenes, 10-31 of the bottle place model's 32 particles hung under
+the tray's plate, the gripper through the table (offline top-1 0.45 blind, 0.55 told the floor).
 """
 
 from __future__ import annotations
