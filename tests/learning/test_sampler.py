@@ -357,10 +357,9 @@ def test_rank_puts_samples_through_the_floor_last_and_leaves_the_others() -> Non
     idx, s, info = rank(X, res, 10, cfg, through_floor=through)
     assert set(idx[:4].tolist()) == {0, 1, 2, 9} and set(idx[4:].tolist()) == set(range(3, 9))
     assert bool((s[:-1] >= s[1:]).all()) and bool((s[4:] < -1).all()) and info["through_floor"] == 6
-    # the others keep their scores exactly: no median or density moves
+    # the others keep their scores exactly (representatives and duplicates alike): no median moves
     before = dict(zip(idx0.tolist(), s0.tolist()))
-    for i, v in zip(idx[:4].tolist(), s[:4].tolist()):
-        assert v == pytest.approx(before[i] + (1.0 if before[i] < 0 and v >= 0 else 0.0), abs=1e-12) or v == before[i]
+    assert {i: v for i, v in zip(idx[:4].tolist(), s[:4].tolist())} == {i: before[i] for i in (0, 1, 2, 9)}
     with pytest.raises(ValueError, match="through_floor must be"):
         rank(X, res, 5, cfg, through_floor=through[:9])
 
