@@ -25,13 +25,12 @@ _REQUEST_IDS = itertools.count(1)
 
 
 class Proposer(Protocol):
-    """Anything that proposes ranked gripper poses (``manip_system.learning.pose_model.PoseModel``)."""
+    """Anything that proposes ranked gripper poses (``manip_system.learning.pose_model.PoseModel``).
+    One asked with a known floor (:attr:`ProposalRequest.floor_z`) also takes ``propose(...,
+    floor_z=z)``, as ``PoseModel`` does."""
 
     def propose(self, scene: PointCloud, grasp: PointCloud, num_samples: int = 10,
                 seed: int = 0) -> PoseProposals: ...
-
-
-#: A proposer asked with a known floor also takes ``propose(..., floor_z=z)`` (as ``PoseModel`` does).
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem, State
 
+from manip_system.core.floor import check_floor
 from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.ik import RejectReason
 from manip_system.planning.paths import check_path
@@ -241,9 +242,7 @@ class Supervisor(LeafSystem):
         self.opening = float(opening)
         self.config = config or SupervisorConfig()
         self.meshcat = meshcat
-        if floor_z is not None and not np.isfinite(floor_z):
-            raise ValueError(f"floor_z must be a finite height [m] or None, got {floor_z}")
-        self.floor_z = None if floor_z is None else float(floor_z)
+        self.floor_z = check_floor(floor_z)
         self._q_meas = self.DeclareVectorInputPort("iiwa.position_measured", 7)
         self._q_cmd = self.DeclareVectorInputPort("iiwa.position_commanded", 7)
         self._wsg = self.DeclareVectorInputPort("wsg.state_measured", 2)
