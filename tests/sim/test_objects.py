@@ -338,39 +338,6 @@ def test_clutter_kinds_and_colours():
         ClutterItem(kind="can", dims=(0.03,))
 
 
-def test_spheres_are_meshed_coarser_and_rest_where_put():
-    """Spheres alone get SPHERE_RESOLUTION; each of the smallest and largest of both splits, set on
-    the table, stays put within a millimetre over 0.5 s."""
-    from pydrake.systems.analysis import Simulator
-
-    from manip_system.sim.objects.clutter import SPHERE_RESOLUTION
-
-    assert SPHERE_RESOLUTION == pytest.approx(0.02)
-    hint = "<drake:mesh_resolution_hint>{!r}</drake:mesh_resolution_hint>"
-    sphere_sdf = ClutterItem(kind="sphere", dims=(0.03,)).sdf("s")
-    assert hint.format(SPHERE_RESOLUTION) in sphere_sdf and hint.format(0.01) not in sphere_sdf
-    assert hint.format(0.01) in ClutterItem(kind="can", dims=(0.03, 0.08)).sdf("c")
-    assert hint.format(0.01) in Mug.sample(0).sdf("m")
-    radii = [r for rng in DIM_RANGES["sphere"][0].seen + DIM_RANGES["sphere"][0].unseen for r in rng]
-    builder = DiagramBuilder()
-    plant, _ = table_world(builder)
-    for i, r in enumerate(radii):
-        ClutterItem(kind="sphere", dims=(r,)).add_to_plant(plant, f"sphere{i}")
-    plant.Finalize()
-    sim = Simulator(builder.Build())
-    pc = plant.GetMyMutableContextFromRoot(sim.get_mutable_context())
-    start = {}
-    for i in range(len(radii)):
-        body = plant.GetBodyByName("clutter", plant.GetModelInstanceByName(f"sphere{i}"))
-        start[i] = np.array([-0.4 + 0.1 * i, 0.0, 0.0])
-        plant.SetFreeBodyPose(pc, body, RigidTransform(start[i]))
-    sim.AdvanceTo(0.5)
-    for i in range(len(radii)):
-        body = plant.GetBodyByName("clutter", plant.GetModelInstanceByName(f"sphere{i}"))
-        p = plant.EvalBodyPoseInWorld(pc, body).translation()
-        assert np.linalg.norm(p - start[i]) < 1e-3, (radii[i], p - start[i])
-
-
 def test_model_file_objects(tmp_path):
     mug = Mug.sample(1)
     sdf = mug.write_sdf(tmp_path / "my_mug.sdf", "my_mug")

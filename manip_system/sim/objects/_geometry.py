@@ -27,8 +27,6 @@ class Part:
         dims: sizes in metres, see ``kind``.
         X_OP: pose of the part frame P in O, 4x4 (a read-only copy is stored).
         rgba: colour in [0, 1].
-        resolution_hint: hydroelastic mesh resolution of this part's collision [m], in place of
-            :attr:`ContactSpec.resolution_hint` (None: the object's); boxes ignore it, as Drake does.
     """
 
     name: str
@@ -36,7 +34,6 @@ class Part:
     dims: tuple[float, ...]
     X_OP: np.ndarray
     rgba: tuple[float, float, float, float] = (0.8, 0.8, 0.8, 1.0)
-    resolution_hint: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in _KINDS:
@@ -48,8 +45,6 @@ class Part:
                 f"Part {self.name!r}: dims for {self.kind} must be {_NDIMS[self.kind]} positive "
                 f"numbers, got {self.dims}"
             )
-        if self.resolution_hint is not None and not (np.isfinite(self.resolution_hint) and self.resolution_hint > 0):
-            raise ValueError(f"Part {self.name!r}: resolution_hint must be > 0, got {self.resolution_hint}")
         X = np.array(self.X_OP, dtype=float)
         if X.shape != (4, 4):
             raise ValueError(f"Part {self.name!r}: X_OP must be 4x4, got {X.shape}")
@@ -200,9 +195,8 @@ class ContactSpec:
         if not (np.isfinite(self.dissipation) and self.dissipation >= 0):
             raise ValueError(f"ContactSpec.dissipation must be >= 0, got {self.dissipation}")
 
-    def sdf(self, kind: str | None, resolution_hint: float | None = None) -> str:
-        """The ``<drake:proximity_properties>`` element for a part of ``kind`` (None: a mesh), meshed
-        at ``resolution_hint`` [m] when given, else at :attr:`resolution_hint`."""
+    def sdf(self, kind: str | None) -> str:
+        """The ``<drake:proximity_properties>`` element for a part of ``kind`` (None: a mesh)."""
         lines = []
         if self.model != "point":
             lines.append(f"<drake:{self.model}_hydroelastic/>")
@@ -211,8 +205,9 @@ class ContactSpec:
                     f"<drake:hydroelastic_modulus>{self.hydroelastic_modulus!r}</drake:hydroelastic_modulus>"
                 )
             if kind != "box":
-                hint = self.resolution_hint if resolution_hint is None else float(resolution_hint)
-                lines.append(f"<drake:mesh_resolution_hint>{hint!r}</drake:mesh_resolution_hint>")
+                lines.append(
+                    f"<drake:mesh_resolution_hint>{self.resolution_hint!r}</drake:mesh_resolution_hint>"
+                )
         lines.append(
             f"<drake:hunt_crossley_dissipation>{self.dissipation!r}</drake:hunt_crossley_dissipation>"
         )
@@ -292,7 +287,7 @@ def object_sdf(
         )
         out.append(
             f'<collision name="{escape(p.name)}">{_pose_text(p.X_OP)}<geometry>{geom}</geometry>'
-            f"{contact.sdf(p.kind, p.resolution_hint)}</collision>"
+            f"{contact.sdf(p.kind)}</collision>"
         )
     out.append("</link>")
     link = escape(link_name)

@@ -23,14 +23,6 @@ from manip_system.sim.objects._params import (
 
 KINDS = ("box", "can", "sphere")
 
-#: Hydroelastic mesh resolution of the spheres [m] (every other part's is ContactSpec's 1 cm). At 1 cm
-#: a sphere resting on the table cost up to 0.8 ms of contact geometry in every 2 ms step, more than
-#: the mug beside it: the two spheres of mug all combined seed 608 cost 0.97 ms a step at 1 cm and
-#: 0.22 ms at 2 cm (seed 606: 0.81 and 0.14 ms), and its station at rest ran 1.4 times as fast.
-#: Spheres are the unseen distractor kind, so the demonstrations and the default, unseen-instance
-#: and unseen-pose scenes are simulated exactly as before.
-SPHERE_RESOLUTION = 0.02
-
 #: Per kind, the ranges of each dimension (box: 3 sides; can: radius, height; sphere: radius).
 DIM_RANGES: dict[str, tuple[ParamRange, ...]] = {
     "box": (ParamRange(((0.035, 0.06),), ((0.025, 0.033), (0.062, 0.075))),) * 3,
@@ -126,7 +118,7 @@ class ClutterItem(ProceduralObject):
             return [Part("box", "box", d, pose((0, 0, d[2] / 2)), self.rgba)]
         if self.kind == "can":
             return [Part("can", "cylinder", d, pose((0, 0, d[1] / 2)), self.rgba)]
-        return [Part("sphere", "sphere", d, pose((0, 0, d[0])), self.rgba, resolution_hint=SPHERE_RESOLUTION)]
+        return [Part("sphere", "sphere", d, pose((0, 0, d[0])), self.rgba)]
 
     def mass_elements(self) -> list[SpatialInertia]:
         """The single solid."""
