@@ -10,7 +10,12 @@ gripper frame G_d. A candidate X_WG is refined against the arrangements:
 1. each demonstration's held object is registered to the one held now, in G: ``T_d`` takes G_d's
    points onto the current grasp (symmetric trimmed ICP from ``turns`` starting turns about z_G,
    once per call; the demonstration's points near its fixture, the part that meets it, weigh 1
-   and the rest ``far_weight``, so that a mug of another size still lands handle on handle);
+   and the rest ``far_weight``, so that a mug of another size still lands handle on handle). A
+   demonstration whose object meets its fixture end-on (most fixture points lie beyond the
+   object's far end, the way from the rest of it to the part that meets: a bottle's base on a
+   tray's plate) is then also slid along that way to put its far end on the current one's
+   (:func:`match_far_end`): a side wall slides along itself at no cost, so the registration alone
+   left a bottle 2-3 cm longer than the demonstrated ones that far into the plate;
 2. the arrangement is put where the candidate puts the held object (``A = X_WG · T_d``) and its
    fixture points are aligned to the scene by trimmed ICP (coarse, then fine), which moves the
    whole arrangement, object and all, onto the fixture that is really there;
@@ -61,6 +66,11 @@ _CONFIG_ORDER = ("held_margin", "held_slack", "fixture_radius", "trim", "coarse_
 _SCREEN_STEPS, _KEEP = 4, 3
 #: A registration's starts are screened on every ``_SCREEN_STRIDE``-th point.
 _SCREEN_STRIDE = 3
+#: An object's far end along a direction: this quantile of its points' projections (robust to a few
+#: stray points).
+FAR_END_QUANTILE = 0.98
+#: Fixture points this far short of the held object's far end still count as beyond it [m].
+END_MARGIN = 0.005
 
 
 @dataclass(frozen=True)
@@ -92,6 +102,9 @@ class ArrangementConfig:
         contact_radius: a demonstration's held points within this of its fixture are the
             contact part, weighted 1 in the registration [m].
         far_weight: the weight of its other held points (1: all alike).
+        end_on_fraction: a demonstration with at least this fraction of its fixture points beyond
+            its held object's far end meets the fixture end-on (:attr:`DemoArrangements.far_ends`;
+            above 1: none does, the far ends are never matched).
     """
 
     held_margin: float = 0.02
@@ -111,10 +124,12 @@ class ArrangementConfig:
     agree_turn: float = 0.15
     contact_radius: float = 0.02
     far_weight: float = 0.1
+    # Not stored in checkpoints (it came after the shipped ones): its default applies on load.
+    end_on_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         require_positive(self, "held_margin", "held_slack", "fixture_radius", "trim", "coarse_trim", "max_shift", "max_turn",
-                         "agree_shift", "agree_turn", "contact_radius", "far_weight")
+                         "agree_shift", "agree_turn", "contact_radius", "far_weight", "end_on_fraction")
         if not (np.isfinite(self.voxel) and self.voxel >= 0):
             raise ValueError(f"ArrangementConfig.voxel must be >= 0, got {self.voxel!r}")
         for name in _INT_FIELDS:
@@ -186,6 +201,27 @@ class DemoArrangements:
         for d in range(len(self)):
             dist, _ = cKDTree(self.fixture_points(d)).query(self.held_points(d))
             out.append(np.where(dist < self.config.contact_radius, 1.0, self.config.far_weight))
+        return out
+
+    @cached_property
+    def far_ends(self) -> list[np.ndarray | None]:
+        """Per demonstration, the unit direction in G_d from its held object's centroid to the
+        contact part's (:attr:`contact_weights`) where the object meets its fixture end-on, else
+        None. End-on: at least ``end_on_fraction`` of the fixture points lie beyond the far end
+        along it (past :data:`FAR_END_QUANTILE` of the held points, less :data:`END_MARGIN`). In
+        the shipped demonstrations 0.71-0.91 for a bottle's base on the tray, 0.00-0.20 for a
+        mug's handle round the peg, which passes inside the handle."""
+        out: list[np.ndarray | None] = []
+        for d, w in enumerate(self.contact_weights):
+            held, fixture = self.held_points(d), self.fixture_points(d)
+            contact = w >= w.max()
+            u = held[contact].mean(axis=0) - held.mean(axis=0)
+            if contact.all() or np.linalg.norm(u) < 1e-6:
+                out.append(None)
+                continue
+            u = u / np.linalg.norm(u)
+            end = np.quantile(held @ u, FAR_END_QUANTILE)
+            out.append(u if np.mean(fixture @ u > end - END_MARGIN) >= self.config.end_on_fraction else None)
         return out
 
     def state(self) -> dict[str, torch.Tensor]:
@@ -382,6 +418,17 @@ def register_held(held_d: np.ndarray, held_now: np.ndarray, cfg: ArrangementConf
     return T[best], float(r[best])
 
 
+def match_far_end(T: np.ndarray, held_d: np.ndarray, held_now: np.ndarray, u_d: np.ndarray) -> np.ndarray:
+    """The registration ``T`` [4, 4] (G_d to G) slid along ``u_d`` (a unit direction in G_d, turned
+    by ``T``) so that the demonstration's held points ``held_d`` reach as far along it as the current
+    ones ``held_now`` (:data:`FAR_END_QUANTILE` of each)."""
+    u = T[:3, :3] @ u_d
+    end_d = np.quantile((held_d @ T[:3, :3].T + T[:3, 3]) @ u, FAR_END_QUANTILE)
+    out = np.array(T, dtype=np.float64)
+    out[:3, 3] += (np.quantile(held_now @ u, FAR_END_QUANTILE) - end_d) * u
+    return out
+
+
 def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.ndarray,
                     arrangements: DemoArrangements) -> Refined:
     """Refine each release candidate ``X_WG [K, 4, 4]`` on the arrangement it fits best (see the
@@ -408,6 +455,8 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     held_tree = cKDTree(held_now)
     regs = _map(lambda d: register_held(arrangements.held_points(d), held_now, cfg, arrangements.contact_weights[d],
                                         tree=held_tree), range(len(arrangements)))
+    regs = [(match_far_end(T, arrangements.held_points(d), held_now, u), r) if u is not None and np.isfinite(r)
+            else (T, r) for d, ((T, r), u) in enumerate(zip(regs, arrangements.far_ends))]
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
     if not demos:
         return Refined(X, residual, best_demo, shift, turn)

@@ -249,3 +249,70 @@ def test_refinement_is_the_same_on_one_thread_and_on_two(world) -> None:
     assert np.all(one.patch >= 0)  # every candidate refined
     for name in ("X_WG", "residual", "patch", "shift", "turn"):
         assert np.array_equal(getattr(one, name), getattr(two, name)), name
+
+
+def _bottle(rng: np.random.Generator, length: float) -> np.ndarray:
+    """A bottle held by its cap in G, 2 mm apart: a neck (radius 1.2 cm) from the fingers to 3 cm
+    beyond them, then a body (radius 3 cm) to ``length`` [m] beyond them; plus finger points. Its
+    bottom faces away from the cameras that see it held, as it does in the station: no points."""
+    phi = np.linspace(0, 2 * np.pi, 95, endpoint=False)
+    zn = np.arange(0.0, 0.03, 0.002)
+    zb = np.arange(0.03, length, 0.002)
+    ring = lambda r, z: np.stack([r * np.cos(phi)[None].repeat(len(z), 0).ravel(),  # noqa: E731
+                                  r * np.sin(phi)[None].repeat(len(z), 0).ravel(), np.repeat(z, len(phi))], 1)
+    fingers = rng.uniform([-0.01, -0.01, -0.03], [0.01, 0.01, 0.015], (200, 3))
+    pts = np.concatenate([ring(0.012, zn), ring(0.03, zb), fingers])
+    return pts + rng.normal(0.0, 2e-4, pts.shape)
+
+
+def _tray(rng: np.random.Generator, depth: float) -> np.ndarray:
+    """A tray's plate (20 x 16 cm, normal -z_G) ``depth`` [m] beyond the fingers, with a rim 6 cm off
+    to one side, in G."""
+    u, v = np.meshgrid(np.arange(-0.10, 0.10, 0.003), np.arange(-0.08, 0.08, 0.003))
+    plate = np.stack([u.ravel(), v.ravel(), depth + 0 * u.ravel()], 1)
+    a, b = np.meshgrid(np.arange(-0.10, 0.10, 0.003), np.arange(0.0, 0.03, 0.003))
+    rim = np.stack([a.ravel(), 0.06 + 0 * a.ravel(), depth - b.ravel()], 1)
+    pts = np.concatenate([plate, rim])
+    return pts + rng.normal(0.0, 2e-4, pts.shape)
+
+
+def test_an_object_met_end_on_is_released_on_its_far_end() -> None:
+    """A bottle 3 cm longer than the demonstrated one, released on the same plate: the registration
+    alone slides the demonstration's base 3 cm up the longer body's side wall, which costs nothing,
+    and would sink the bottle that far into the plate; matching the far ends stands it on it."""
+    rng = np.random.default_rng(0)
+    X_d = _pose([np.pi, 0.0, 0.0], [0.5, 0.1, 0.3])  # G pointing down
+    demo = _Demo(_Stage(_cloud(_move(X_d, _tray(rng, 0.124)), "W"), _cloud(_bottle(rng, 0.12), "G"), X_d))
+    arrangements = build_arrangements([demo])
+    u = arrangements.far_ends[0]
+    assert u is not None and u[2] > 0.99  # end-on, along +z_G
+    # now: a longer bottle, the tray elsewhere; the right release keeps its base 4 mm above the plate
+    L = 0.15
+    D = _pose([0.2, -0.1, 0.4], [0.1, -0.2, 0.05])
+    X_true = D @ X_d @ _pose([0, 0, 0], [0.0, 0.0, -0.03])  # the gripper 3 cm further from the plate
+    scene = _move(D @ X_d, _tray(np.random.default_rng(1), 0.124))
+    grasp = _bottle(np.random.default_rng(2), L)
+    X = _perturbed(X_true, 4, 6, shift=0.006, turn=np.radians(4.0))
+    r = refine_releases(X, scene, grasp, arrangements)
+    base_gap = [(_move(np.linalg.inv(D @ X_d) @ x, np.array([[0.0, 0.0, L]]))[0, 2]) for x in r.X_WG]
+    # the base's depth beyond the demonstrated gripper: the plate is at 0.124, the base 4 mm short of it
+    assert np.all(np.abs(np.array(base_gap) - 0.120) < 0.004), base_gap
+    off = DemoArrangements(arrangements.held, arrangements.held_offsets, arrangements.fixture,
+                           arrangements.fixture_offsets, ArrangementConfig(end_on_fraction=2.0))
+    assert off.far_ends == [None]
+    sunk = refine_releases(X, scene, grasp, off)
+    sunk_gap = [(_move(np.linalg.inv(D @ X_d) @ x, np.array([[0.0, 0.0, L]]))[0, 2]) for x in sunk.X_WG]
+    assert np.min(sunk_gap) > 0.126, sunk_gap  # without: the base under the plate's top (0.124)
+
+
+def test_a_handle_round_a_peg_is_not_end_on(world) -> None:
+    assert world[0].far_ends == [None]
+
+
+def test_the_shipped_bottle_releases_are_end_on_and_the_mug_releases_are_not() -> None:
+    from manip_system.learning.pose_model import load_task_models
+
+    bottle = load_task_models("bottle_on_tray", stages=("place",))["place"].patches
+    mug = load_task_models("mug_on_hanger", stages=("place",))["place"].patches
+    assert all(u is not None and u @ [0.0, 0.0, 1.0] > 0.95 for u in bottle.far_ends)  # the base, along +z_G
+    assert all(u is None for u in mug.far_ends)
