@@ -201,6 +201,14 @@ MUG_PLACE_PEG_PREPLACE = 0.16
 #: all combined 608 the mug turned -75 fell to the table.
 MUG_PLACE_LAST_TURNS_DEG = (60.0, -60.0, 75.0, -75.0, 90.0, -90.0)
 
+#: Times a mug is put back and picked again when no release has a plan (``SupervisorConfig.max_regrasps``,
+#: 1 by default). A second put-back placed all combined 628, after its first grasp and its second had
+#: left every release out of reach, and changed no other episode's outcome in the five splits (at
+#: 9a08552, 2026-12-24); it costs the episodes that use it another pick and place search: 628 took
+#: 43 s and 618, still without a plan, 32 s against 24 and 22 s, on a machine that ran the test
+#: suite in 219 s (on one 2.5 times slower, about 25 s more per put-back).
+MUG_MAX_REGRASPS = 2
+
 
 def default_supervisor_config(task: str) -> SupervisorConfig:
     """The supervisor settings of learned episodes of ``task``: ``SupervisorConfig``'s defaults, and
@@ -211,7 +219,8 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
     (``place_peg_cone_deg``, ``place_peg_preplace``) and releases that meet no peg planned last
     and not let go while a regrasp is left (``place_need_peg``: at e278d0e, on the 10 learned mug
     episodes of 250 that let go of one, 4 gained, 717, 723, 618, 641, and 2 lost, 725, 730) and
-    turns up to 90 degrees once nothing else has a plan (``place_last_turns_deg``), for
+    turns up to 90 degrees once nothing else has a plan (``place_last_turns_deg``) and two
+    put-backs rather than one (``max_regrasps``), for
     the bottle the release seated on the tray's floor (``place_seat``) and the pick candidates
     left off the middle of the pads planned last (``pick_off_center``)."""
     if task == "mug_on_hanger":
@@ -219,7 +228,7 @@ def default_supervisor_config(task: str) -> SupervisorConfig:
                                 place_min_body_radii=MUG_PLACE_MIN_BODY_RADII, place_slides_m=MUG_PLACE_SLIDES_M,
                                 place_thread_hole=MUG_PLACE_THREAD_HOLE, place_peg_cone_deg=MUG_PLACE_PEG_CONE_DEG,
                                 place_peg_preplace=MUG_PLACE_PEG_PREPLACE, place_need_peg=True,
-                                place_last_turns_deg=MUG_PLACE_LAST_TURNS_DEG)
+                                place_last_turns_deg=MUG_PLACE_LAST_TURNS_DEG, max_regrasps=MUG_MAX_REGRASPS)
     return SupervisorConfig(place_seat=True, pick_off_center=BOTTLE_PICK_OFF_CENTER)
 
 
