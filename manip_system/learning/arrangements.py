@@ -192,31 +192,38 @@ class DemoArrangements:
         return self.fixture[self.fixture_offsets[d]:self.fixture_offsets[d + 1]]
 
     @cached_property
-    def contact_weights(self) -> list[np.ndarray]:
-        """Per demonstration, ``[M_d]`` registration weights of its held points: 1 within
-        ``contact_radius`` of its fixture (the part that meets it: a mug's handle, a bottle's base),
-        ``far_weight`` elsewhere. Where the object meets the fixture decides the release; the rest
-        of an instance of another size would pull that part off. Computed once per instance."""
+    def contact_parts(self) -> list[np.ndarray]:
+        """Per demonstration, ``[M_d]`` bool: its held points within ``contact_radius`` of its
+        fixture, the part that meets it (a mug's handle, a bottle's base). Computed once per instance."""
         out = []
         for d in range(len(self)):
             dist, _ = cKDTree(self.fixture_points(d)).query(self.held_points(d))
-            out.append(np.where(dist < self.config.contact_radius, 1.0, self.config.far_weight))
+            out.append(dist < self.config.contact_radius)
         return out
+
+    @cached_property
+    def contact_weights(self) -> list[np.ndarray]:
+        """Per demonstration, ``[M_d]`` registration weights of its held points: 1 on the contact
+        part (:attr:`contact_parts`), ``far_weight`` elsewhere. Where the object meets the fixture
+        decides the release; the rest of an instance of another size would pull that part off."""
+        return [np.where(c, 1.0, self.config.far_weight) for c in self.contact_parts]
 
     @cached_property
     def far_ends(self) -> list[np.ndarray | None]:
         """Per demonstration, the unit direction in G_d from its held object's centroid to the
-        contact part's (:attr:`contact_weights`) where the object meets its fixture end-on, else
+        contact part's (:attr:`contact_parts`) where the object meets its fixture end-on, else
         None. End-on: at least ``end_on_fraction`` of the fixture points lie beyond the far end
         along it (past :data:`FAR_END_QUANTILE` of the held points, less :data:`END_MARGIN`). In
         the shipped demonstrations 0.71-0.91 for a bottle's base on the tray, 0.00-0.20 for a
         mug's handle round the peg, which passes inside the handle."""
         out: list[np.ndarray | None] = []
-        for d, w in enumerate(self.contact_weights):
+        for d, contact in enumerate(self.contact_parts):
             held, fixture = self.held_points(d), self.fixture_points(d)
-            contact = w >= w.max()
+            if contact.all() or not contact.any():
+                out.append(None)
+                continue
             u = held[contact].mean(axis=0) - held.mean(axis=0)
-            if contact.all() or np.linalg.norm(u) < 1e-6:
+            if np.linalg.norm(u) < 1e-6:
                 out.append(None)
                 continue
             u = u / np.linalg.norm(u)
@@ -453,10 +460,12 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     if K == 0 or len(scene) < cfg.min_points or len(held_now) < cfg.min_points:
         return Refined(X, residual, best_demo, shift, turn)
     held_tree = cKDTree(held_now)
-    regs = _map(lambda d: register_held(arrangements.held_points(d), held_now, cfg, arrangements.contact_weights[d],
-                                        tree=held_tree), range(len(arrangements)))
-    regs = [(match_far_end(T, arrangements.held_points(d), held_now, u), r) if u is not None and np.isfinite(r)
-            else (T, r) for d, ((T, r), u) in enumerate(zip(regs, arrangements.far_ends))]
+    def register(d: int) -> tuple[np.ndarray, float]:
+        held_d, u = arrangements.held_points(d), arrangements.far_ends[d]
+        T, r = register_held(held_d, held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
+        return (match_far_end(T, held_d, held_now, u), r) if u is not None and np.isfinite(r) else (T, r)
+
+    regs = _map(register, range(len(arrangements)))
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
     if not demos:
         return Refined(X, residual, best_demo, shift, turn)

@@ -258,8 +258,10 @@ def _bottle(rng: np.random.Generator, length: float) -> np.ndarray:
     phi = np.linspace(0, 2 * np.pi, 95, endpoint=False)
     zn = np.arange(0.0, 0.03, 0.002)
     zb = np.arange(0.03, length, 0.002)
-    ring = lambda r, z: np.stack([r * np.cos(phi)[None].repeat(len(z), 0).ravel(),  # noqa: E731
-                                  r * np.sin(phi)[None].repeat(len(z), 0).ravel(), np.repeat(z, len(phi))], 1)
+
+    def ring(r: float, z: np.ndarray) -> np.ndarray:
+        return np.stack([np.tile(r * np.cos(phi), len(z)), np.tile(r * np.sin(phi), len(z)), np.repeat(z, len(phi))], 1)
+
     fingers = rng.uniform([-0.01, -0.01, -0.03], [0.01, 0.01, 0.015], (200, 3))
     pts = np.concatenate([ring(0.012, zn), ring(0.03, zb), fingers])
     return pts + rng.normal(0.0, 2e-4, pts.shape)
@@ -294,14 +296,18 @@ def test_an_object_met_end_on_is_released_on_its_far_end() -> None:
     grasp = _bottle(np.random.default_rng(2), L)
     X = _perturbed(X_true, 4, 6, shift=0.006, turn=np.radians(4.0))
     r = refine_releases(X, scene, grasp, arrangements)
-    base_gap = [(_move(np.linalg.inv(D @ X_d) @ x, np.array([[0.0, 0.0, L]]))[0, 2]) for x in r.X_WG]
+
+    def base_depth(X_WG: np.ndarray) -> list[float]:  # the base's depth beyond the demonstrated gripper
+        return [float(_move(np.linalg.inv(D @ X_d) @ x, np.array([[0.0, 0.0, L]]))[0, 2]) for x in X_WG]
+
+    base_gap = base_depth(r.X_WG)
     # the base's depth beyond the demonstrated gripper: the plate is at 0.124, the base 4 mm short of it
     assert np.all(np.abs(np.array(base_gap) - 0.120) < 0.004), base_gap
     off = DemoArrangements(arrangements.held, arrangements.held_offsets, arrangements.fixture,
                            arrangements.fixture_offsets, ArrangementConfig(end_on_fraction=2.0))
     assert off.far_ends == [None]
     sunk = refine_releases(X, scene, grasp, off)
-    sunk_gap = [(_move(np.linalg.inv(D @ X_d) @ x, np.array([[0.0, 0.0, L]]))[0, 2]) for x in sunk.X_WG]
+    sunk_gap = base_depth(sunk.X_WG)
     assert np.min(sunk_gap) > 0.126, sunk_gap  # without: the base under the plate's top (0.124)
 
 
