@@ -15,17 +15,24 @@ gripper frame G_d. A candidate X_WG is refined against the arrangements:
    object's far end, the way from the rest of it to the part that meets: a bottle's base on a
    tray's plate) is then also slid along that way to put its far end on the current one's
    (:func:`match_far_end`): a side wall slides along itself at no cost, so the registration alone
-   left a bottle 2-3 cm longer than the demonstrated ones that far into the plate;
+   left a bottle 2-3 cm longer than the demonstrated ones that far into the plate. Any other
+   registration is finished on the demonstration's *local* held part alone, its points within
+   ``local_radius`` of the fixture (:func:`register_local`): a mug's body of another size turns
+   the whole-object fit a few degrees about the handle that hangs it;
 2. the arrangement is put where the candidate puts the held object (``A = X_WG · T_d``) and its
    fixture points are aligned to the scene by trimmed ICP (coarse, then fine), which moves the
-   whole arrangement, object and all, onto the fixture that is really there;
+   whole arrangement, object and all, onto the fixture that is really there; then a few fine
+   steps on the local fixture part alone, its points within ``local_radius`` of the contact part
+   (:func:`align_local`): where a hanger's peg leaves its post at another angle than in the
+   demonstration, the whole fixture's fit settles between post and peg, the release degrees off
+   the peg it is threaded on;
 3. the release is then ``A · T_d⁻¹``: the current object where the demonstration's was, relative
    to the fixture. Each candidate is aligned this way to the ``keep`` demonstrations that fit it
    best after a few steps, and the releases that agree with the best-fitting one (within
    ``agree_shift`` / ``agree_turn``) are averaged: each registration is a few degrees off alone.
 
-The fit's residual (the fixture's mean squared distance to the scene, each point capped at
-``trim``, plus the registration's) ranks the candidates. A correction larger than ``max_shift`` /
+The fit's residual (the whole fixture's mean squared distance to the scene, each point capped at
+``trim``, plus the whole registration's, both before the local steps) ranks the candidates. A correction larger than ``max_shift`` /
 ``max_turn`` is not trusted: that candidate keeps its pose and counts as fitting worst. Everything
 is rigid and in the clouds' own frames, so the refinement keeps the model's bi-equivariance:
 moving the scene moves the refined releases, turning the grasp turns them. It also keeps its
@@ -105,6 +112,11 @@ class ArrangementConfig:
         end_on_fraction: a demonstration with at least this fraction of its fixture points beyond
             its held object's far end meets the fixture end-on (:attr:`DemoArrangements.far_ends`;
             above 1: none does, the far ends are never matched).
+        local_radius: a demonstration's fixture points within this of its contact part, and its
+            held points within this of its fixture, form the local parts where the two meet (a
+            peg's stretch through a mug's handle, and that part of the handle) [m].
+        local_steps: fine alignment steps on the local parts alone, after each registration and
+            each fixture alignment (0: none; see :func:`refine_releases`).
     """
 
     held_margin: float = 0.02
@@ -119,19 +131,24 @@ class ArrangementConfig:
     voxel: float = 0.004
     turns: int = 12
     max_points: int = 400
-    keep: int = 3
+    keep: int = 5
     agree_shift: float = 0.01
     agree_turn: float = 0.15
     contact_radius: float = 0.02
     far_weight: float = 0.1
-    # Not stored in checkpoints (it came after the shipped ones): its default applies on load.
+    # Not stored in checkpoints (they came after the shipped ones): their defaults apply on load.
     end_on_fraction: float = 0.5
+    local_radius: float = 0.03
+    local_steps: int = 10
 
     def __post_init__(self) -> None:
         require_positive(self, "held_margin", "held_slack", "fixture_radius", "trim", "coarse_trim", "max_shift", "max_turn",
-                         "agree_shift", "agree_turn", "contact_radius", "far_weight", "end_on_fraction")
+                         "agree_shift", "agree_turn", "contact_radius", "far_weight", "end_on_fraction",
+                         "local_radius")
         if not (np.isfinite(self.voxel) and self.voxel >= 0):
             raise ValueError(f"ArrangementConfig.voxel must be >= 0, got {self.voxel!r}")
+        if isinstance(self.local_steps, bool) or not isinstance(self.local_steps, (int, np.integer)) or self.local_steps < 0:
+            raise ValueError(f"ArrangementConfig.local_steps must be an integer >= 0, got {self.local_steps!r}")
         for name in _INT_FIELDS:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -199,6 +216,22 @@ class DemoArrangements:
         for d in range(len(self)):
             dist, _ = cKDTree(self.fixture_points(d)).query(self.held_points(d))
             out.append(dist < self.config.contact_radius)
+        return out
+
+    @cached_property
+    def local_parts(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per demonstration, ``([M_d], [N_d])`` bool: its held points within ``local_radius`` of
+        its fixture and its fixture points within ``local_radius`` of the contact part
+        (:attr:`contact_parts`), where the two meet. The rest of a fixture of another instance (a
+        hanger's post, its peg at another angle) pulls a whole-fixture alignment a few degrees off
+        the part the release depends on; the same holds for a held object of another size."""
+        r = self.config.local_radius
+        out = []
+        for d, contact in enumerate(self.contact_parts):
+            held, fixture = self.held_points(d), self.fixture_points(d)
+            near_fixture = cKDTree(fixture).query(held)[0] < r
+            near_contact = (cKDTree(held[contact]).query(fixture)[0] < r) if contact.any() else np.zeros(len(fixture), bool)
+            out.append((near_fixture, near_contact))
         return out
 
     @cached_property
@@ -425,6 +458,31 @@ def register_held(held_d: np.ndarray, held_now: np.ndarray, cfg: ArrangementConf
     return T[best], float(r[best])
 
 
+def align_local(T: np.ndarray, src: np.ndarray, tree: cKDTree, cfg: ArrangementConfig, *,
+                back: np.ndarray | None = None) -> np.ndarray:
+    """``T [S, 4, 4]`` carried on by ``cfg.local_steps`` fine ICP steps of a local part ``src``
+    alone onto the points of ``tree`` (with ``back``, the target points near the moved part must be
+    matched too: symmetric). A start left with too few pairs, or a part with fewer than
+    ``min_points`` points, keeps its ``T``."""
+    if cfg.local_steps == 0 or len(src) < cfg.min_points:
+        return T
+    src_tree = cKDTree(src) if back is not None else None
+    T2, r = _align(src, tree, T, [cfg.trim] * cfg.local_steps, src_tree=src_tree, back=back, min_points=cfg.min_points)
+    return np.where(np.isfinite(r)[:, None, None], T2, T)
+
+
+def register_local(T: np.ndarray, held_d: np.ndarray, part: np.ndarray, held_now: np.ndarray, tree: cKDTree,
+                   cfg: ArrangementConfig) -> np.ndarray:
+    """A registration ``T`` [4, 4] of a demonstration's held points ``held_d`` onto ``held_now``
+    (tree ``tree``) finished on the part ``part`` [M_d] bool that meets the fixture, matched both
+    ways with the current points within ``trim`` of it (:func:`align_local`)."""
+    src = held_d[part]
+    if cfg.local_steps == 0 or len(src) < cfg.min_points:
+        return T
+    near = cKDTree(src @ T[:3, :3].T + T[:3, 3]).query(held_now, distance_upper_bound=cfg.trim)[0]
+    return align_local(T[None], src, tree, cfg, back=held_now[np.isfinite(near)])[0]
+
+
 def match_far_end(T: np.ndarray, held_d: np.ndarray, held_now: np.ndarray, u_d: np.ndarray) -> np.ndarray:
     """The registration ``T`` [4, 4] (G_d to G) slid along ``u_d`` (a unit direction in G_d, turned
     by ``T``) so that the demonstration's held points ``held_d`` reach as far along it as the current
@@ -463,6 +521,8 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     def register(d: int) -> tuple[np.ndarray, float]:
         held_d, u = arrangements.held_points(d), arrangements.far_ends[d]
         T, r = register_held(held_d, held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
+        if np.isfinite(r) and u is None:  # an end-on object's far end is matched instead
+            T = register_local(T, held_d, arrangements.local_parts[d][0], held_now, held_tree, cfg)
         return (match_far_end(T, held_d, held_now, u), r) if u is not None and np.isfinite(r) else (T, r)
 
     regs = _map(register, range(len(arrangements)))
@@ -480,8 +540,10 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     def finish(j: int) -> tuple[np.ndarray, np.ndarray] | None:
         if len(kept[j]) == 0:
             return None
-        return _align(arrangements.fixture_points(demos[j]), tree, fits[demos[j]][0][kept[j]],
-                      _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS), min_points=cfg.min_points)
+        fixture = arrangements.fixture_points(demos[j])
+        A, r = _align(fixture, tree, fits[demos[j]][0][kept[j]], _schedule(cfg, cfg.iterations - _SCREEN_STEPS, _SCREEN_STEPS),
+                      min_points=cfg.min_points)
+        return align_local(A, fixture[arrangements.local_parts[demos[j]][1]], tree, cfg), r
 
     trusted: list[list[tuple[float, np.ndarray, int]]] = [[] for _ in range(K)]
     for j, (d, done) in enumerate(zip(demos, _map(finish, range(len(demos))))):

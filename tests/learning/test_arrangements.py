@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from manip_system.core.types import PointCloud
@@ -17,6 +18,8 @@ from manip_system.learning.arrangements import (
     held_points,
     is_arrangements_state,
     refine_releases,
+    register_held,
+    register_local,
 )
 
 
@@ -322,3 +325,79 @@ def test_the_shipped_bottle_releases_are_end_on_and_the_mug_releases_are_not() -
     mug = load_task_models("mug_on_hanger", stages=("place",))["place"].patches
     assert all(u is not None and u @ [0.0, 0.0, 1.0] > 0.95 for u in bottle.far_ends)  # the base, along +z_G
     assert all(u is None for u in mug.far_ends)
+
+
+def _hanger(rng: np.random.Generator, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+    """A hanger in the demonstrated G: a peg (radius 3 mm) along y_G through the handle of
+    :func:`_held_object`, from a post (radius 1.2 cm, along z_G, many more points than the peg's
+    stretch near the handle), the peg tilted ``tilt`` [rad] about x_G where it leaves the post.
+    Returns (points, the tilt as a transform in G)."""
+    a, b = np.meshgrid(np.arange(-0.05, 0.05, 0.002), np.linspace(0, 2 * np.pi, 10, endpoint=False))
+    peg = np.stack([-0.075 + 0.003 * np.cos(b.ravel()), a.ravel(), 0.05 + 0.003 * np.sin(b.ravel())], 1)
+    pivot = np.array([-0.075, -0.05, 0.05])
+    R = _pose([tilt, 0.0, 0.0], [0.0, 0.0, 0.0])
+    R[:3, 3] = pivot - R[:3, :3] @ pivot
+    h, s = np.meshgrid(np.arange(-0.02, 0.12, 0.002), np.linspace(0, 2 * np.pi, 24, endpoint=False))
+    post = np.stack([-0.075 + 0.012 * np.cos(s.ravel()), -0.062 + 0.012 * np.sin(s.ravel()), h.ravel()], 1)
+    pts = np.concatenate([_move(R, peg), post])
+    return pts + rng.normal(0.0, 2e-4, pts.shape), R
+
+
+def test_a_peg_at_another_angle_is_met_on_its_local_part() -> None:
+    """The current hanger's peg leaves its post 10 degrees steeper than the demonstrated one's: the
+    whole fixture's alignment settles between post and peg, the release 5-7 degrees off the peg;
+    the local steps on the peg's stretch through the handle put it back on it (within the
+    registration's few degrees: the clouds are thinned to 4 mm voxels)."""
+    rng = np.random.default_rng(0)
+    X_d = _pose([0.4, -0.3, 2.5], [0.4, 0.1, 0.3])
+    demo = _Demo(_Stage(_cloud(_move(X_d, _hanger(rng, 0.0)[0]), "W"), _cloud(_held_object(rng), "G"), X_d))
+    arrangements = build_arrangements([demo])
+    held_part, fixture_part = arrangements.local_parts[0]
+    assert 0 < held_part.sum() < len(held_part) and 0 < fixture_part.sum() < len(fixture_part)
+    scene, R = _hanger(np.random.default_rng(2), np.radians(10.0))
+    D = _pose([1.0, 0.5, -0.7], [0.2, -0.3, 0.1])
+    X_true = D @ X_d @ R  # the object held as demonstrated, tilted with the peg
+    X = _perturbed(X_true, 6, 1, shift=0.008, turn=np.radians(6.0))
+    grasp = _held_object(np.random.default_rng(1))
+
+    def off_peg(X_WG: np.ndarray) -> np.ndarray:  # the angle between the releases' and the peg's y_G
+        return np.degrees(np.arccos(np.clip(np.abs(X_WG[:, :3, 1] @ X_true[:3, 1]), -1.0, 1.0)))
+
+    local = off_peg(refine_releases(X, _move(D @ X_d, scene), grasp, arrangements).X_WG)
+    whole = DemoArrangements(arrangements.held, arrangements.held_offsets, arrangements.fixture,
+                             arrangements.fixture_offsets, ArrangementConfig(local_steps=0))
+    settled = off_peg(refine_releases(X, _move(D @ X_d, scene), grasp, whole).X_WG)
+    assert np.all(local < 3.5), local
+    assert np.median(settled) > 5.0, settled
+
+
+def _mug(rng: np.random.Generator, radius: float) -> np.ndarray:
+    """:func:`_held_object` with a body of ``radius`` [m]; the handle 1.5 cm beyond its far wall."""
+    phi, z = np.meshgrid(np.linspace(0, 2 * np.pi, 95, endpoint=False), np.arange(0.0, 0.09, 0.002))
+    body = np.stack([-radius + radius * np.cos(phi.ravel()), radius * np.sin(phi.ravel()), z.ravel()], 1)
+    t, s = np.meshgrid(np.arange(0.0, 0.04, 0.002), np.linspace(0, 2 * np.pi, 8, endpoint=False))
+    handle = np.stack([-2 * radius - 0.015 + 0.004 * np.cos(s.ravel()), 0.004 * np.sin(s.ravel()), 0.03 + t.ravel()], 1)
+    fingers = rng.uniform([-0.01, -0.01, -0.03], [0.01, 0.01, 0.015], (200, 3))
+    pts = np.concatenate([body, handle, fingers])
+    return pts + rng.normal(0.0, 2e-4, pts.shape)
+
+
+def test_a_wider_mug_is_registered_on_the_part_that_meets_the_fixture(world) -> None:
+    """A body 4 mm wider than the demonstrated one turns the weighted whole-object registration 5
+    degrees; finished on the part near the fixture (:func:`register_local`) it is within 2."""
+    arrangements = world[0]
+    cfg = arrangements.config
+    held_d, part = arrangements.held_points(0), arrangements.local_parts[0][0]
+    now = held_points(_mug(np.random.default_rng(1), 0.034), cfg)
+    tree = cKDTree(now)
+    T_true = _pose([0, 0, 0], [-0.008, 0.0, 0.0])  # the handle, 8 mm further out
+
+    def turn(T: np.ndarray) -> float:
+        return _errors(T, T_true)[1]
+
+    T, r = register_held(held_d, now, cfg, arrangements.contact_weights[0], tree=tree)
+    assert np.isfinite(r) and turn(T) > 3.5
+    T_local = register_local(T, held_d, part, now, tree, cfg)
+    assert turn(T_local) < 2.0 and _errors(T_local, T_true)[0] < 0.003
+    off = ArrangementConfig(local_steps=0)
+    assert np.array_equal(register_local(T, held_d, part, now, tree, off), T)
