@@ -30,6 +30,9 @@ gripper frame G_d. A candidate X_WG is refined against the arrangements:
    to the fixture. Each candidate is aligned this way to the ``keep`` demonstrations that fit it
    best after a few steps, and the releases that agree with the best-fitting one (within
    ``agree_shift`` / ``agree_turn``) are averaged: each registration is a few degrees off alone.
+   So are, last, the refined candidates that agree with one another: each is another estimate of
+   the same release, from another start (on 40 held-out all-combined mug scenes, 0.70 top-1 within
+   1 cm and 5 degrees without, 0.775 with).
 
 The fit's residual (the whole fixture's mean squared distance to the scene, each point capped at
 ``trim``, plus the whole registration's, both before the local steps) ranks the candidates. A correction larger than ``max_shift`` /
@@ -561,6 +564,12 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
         score, X_best, d = min(fits_k, key=lambda f: f[0])
         X[k] = consensus_pose(X_best, [f[1] for f in fits_k], cfg.agree_shift, cfg.agree_turn)
         residual[k], best_demo[k] = score, d
+    # candidates refined onto the same release are further estimates of it: each is averaged with
+    # the others that agree with it
+    refined = np.flatnonzero(best_demo >= 0)
+    alone = X.copy()
+    for k in refined:
+        X[k] = consensus_pose(alone[k], [alone[j] for j in refined if j != k], cfg.agree_shift, cfg.agree_turn)
         shift[k], turn[k] = pose_distance(X0[k], X[k])
     return Refined(X, residual, best_demo, shift, turn)
 

@@ -125,6 +125,8 @@ def test_refinement_recovers_the_release_for_another_grasp(world) -> None:
     assert np.all(errors[:, 0] < 0.01) and np.all(errors[:, 1] < 4.0), errors
     assert np.median(errors[:, 1]) < 2.5, errors
     assert np.all(r.patch == 0) and np.all((r.shift > 0.003) & (r.shift < 0.03))
+    # refined onto one release, all agree: each is averaged with the others, so they come out as one
+    assert np.allclose(r.X_WG, r.X_WG[0], atol=1e-9)
     # both fits a few millimetres (the thinned clouds' spacing), a quarter of the worst (2 trim²)
     assert np.all(r.residual < 0.5 * arrangements.config.trim ** 2), r.residual
 
