@@ -35,8 +35,8 @@ gripper frame G_d. A candidate X_WG is refined against the arrangements:
    1 cm and 5 degrees without, 0.775 with).
 
 The fit's residual (the whole fixture's mean squared distance to the scene, each point capped at
-``trim``, plus the whole registration's, both before the local steps) ranks the candidates. A correction larger than ``max_shift`` /
-``max_turn`` is not trusted: that candidate keeps its pose and counts as fitting worst. Everything
+``trim``, plus the whole registration's, both before the local steps) ranks the candidates. A
+correction larger than ``max_shift`` / ``max_turn`` is not trusted: that candidate keeps its pose and counts as fitting worst. Everything
 is rigid and in the clouds' own frames, so the refinement keeps the model's bi-equivariance:
 moving the scene moves the refined releases, turning the grasp turns them. It also keeps its
 blindness to gravity: a thin tray's plate fits the same from either side, so a release mirrored
@@ -150,12 +150,10 @@ class ArrangementConfig:
                          "local_radius")
         if not (np.isfinite(self.voxel) and self.voxel >= 0):
             raise ValueError(f"ArrangementConfig.voxel must be >= 0, got {self.voxel!r}")
-        if isinstance(self.local_steps, bool) or not isinstance(self.local_steps, (int, np.integer)) or self.local_steps < 0:
-            raise ValueError(f"ArrangementConfig.local_steps must be an integer >= 0, got {self.local_steps!r}")
-        for name in _INT_FIELDS:
+        for name, lo in [(n, 1) for n in _INT_FIELDS] + [("local_steps", 0)]:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"ArrangementConfig.{name} must be an integer >= 1, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise ValueError(f"ArrangementConfig.{name} must be an integer >= {lo}, got {v!r}")
 
 
 def _ragged(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -212,14 +210,15 @@ class DemoArrangements:
         return self.fixture[self.fixture_offsets[d]:self.fixture_offsets[d + 1]]
 
     @cached_property
+    def _held_to_fixture(self) -> list[np.ndarray]:
+        """Per demonstration, ``[M_d]`` distance of each held point to its fixture [m]."""
+        return [cKDTree(self.fixture_points(d)).query(self.held_points(d))[0] for d in range(len(self))]
+
+    @cached_property
     def contact_parts(self) -> list[np.ndarray]:
         """Per demonstration, ``[M_d]`` bool: its held points within ``contact_radius`` of its
         fixture, the part that meets it (a mug's handle, a bottle's base). Computed once per instance."""
-        out = []
-        for d in range(len(self)):
-            dist, _ = cKDTree(self.fixture_points(d)).query(self.held_points(d))
-            out.append(dist < self.config.contact_radius)
-        return out
+        return [dist < self.config.contact_radius for dist in self._held_to_fixture]
 
     @cached_property
     def local_parts(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -230,11 +229,10 @@ class DemoArrangements:
         the part the release depends on; the same holds for a held object of another size."""
         r = self.config.local_radius
         out = []
-        for d, contact in enumerate(self.contact_parts):
+        for d, (contact, dist) in enumerate(zip(self.contact_parts, self._held_to_fixture)):
             held, fixture = self.held_points(d), self.fixture_points(d)
-            near_fixture = cKDTree(fixture).query(held)[0] < r
             near_contact = (cKDTree(held[contact]).query(fixture)[0] < r) if contact.any() else np.zeros(len(fixture), bool)
-            out.append((near_fixture, near_contact))
+            out.append((dist < r, near_contact))
         return out
 
     @cached_property
@@ -524,9 +522,10 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     def register(d: int) -> tuple[np.ndarray, float]:
         held_d, u = arrangements.held_points(d), arrangements.far_ends[d]
         T, r = register_held(held_d, held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
-        if np.isfinite(r) and u is None:  # an end-on object's far end is matched instead
-            T = register_local(T, held_d, arrangements.local_parts[d][0], held_now, held_tree, cfg)
-        return (match_far_end(T, held_d, held_now, u), r) if u is not None and np.isfinite(r) else (T, r)
+        if np.isfinite(r):  # end-on: the far ends matched; otherwise finished on the local part
+            T = (register_local(T, held_d, arrangements.local_parts[d][0], held_now, held_tree, cfg) if u is None
+                 else match_far_end(T, held_d, held_now, u))
+        return T, r
 
     regs = _map(register, range(len(arrangements)))
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
