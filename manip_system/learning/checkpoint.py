@@ -21,7 +21,8 @@ classes, no code). Its top-level dict (format ``manip_system.PoseCheckpoint`` ve
   loads and ranks without that bonus;
 - ``patches`` and ``patches_fingerprint`` (optional): the demonstrations' geometry that proposals
   are refined and ranked on, for a pick model their local scene patches
-  (:meth:`~manip_system.learning.refine.DemoPatches.state`: ``points``, ``offsets``, ``config``),
+  (:meth:`~manip_system.learning.refine.DemoPatches.state`: ``points``, ``offsets``, ``config``,
+  and the coarse patches' ``coarse_points``, ``coarse_offsets``, ``coarse_config``, absent in older files),
   for a place model their arrangements of held object and fixture
   (:meth:`~manip_system.learning.arrangements.DemoArrangements.state`: ``held``, ``held_offsets``,
   ``fixture``, ``fixture_offsets``, ``config``), and the fingerprint of the demonstrations they

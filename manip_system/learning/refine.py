@@ -10,10 +10,19 @@ aligning the scene points around it to every patch in turn, and the best-fitting
     X_WG ← X_WG · Δ⁻¹,   Δ = argmin Σ_i |Δ·q_i − t_{nn(i)}|²   over the pairs closer than ``trim``,
 
 with q_i the scene points within ``radius`` of G (in G) and t the patch, iterated to convergence
-(Kabsch each step). The fit's residual (mean squared distance, capped at ``trim``) then ranks the
+(Kabsch each step). The fit's residual (mean squared distance, capped at ``trim``, taken both ways:
+scene points to the patch and patch points to the scene, :data:`_BACK_WEIGHT`) then ranks the
 candidates: a candidate whose surroundings look like a demonstration's comes first. A correction
 larger than ``max_shift`` / ``max_turn`` is not trusted (the alignment slid onto other geometry); a
 candidate with no trusted alignment keeps its pose and counts as fitting worst.
+
+A patch 3 cm around G only reaches candidates a few centimetres off, and on unseen instances in
+clutter many land just beyond that: on the grasp cloud's own object, on its body or the far side of
+a rim. So every candidate is first aligned to the demonstrations' *coarse* patches (6 cm around G,
+thinner, corrections up to 8 cm and 0.6 rad trusted: :data:`COARSE_PATCHES`, stored as
+:attr:`DemoPatches.coarse`), and the fine alignment runs both from the candidate and from where the
+coarse one put it; the better fine fit is kept. On the 20 held-out all-combined scenes per task
+this took the shipped pick models' top-1 from 0.85 to 0.95 (mug) and from 0.85 to 0.90 (bottle).
 
 Each demonstration's instance differs from the scene's, so each alignment is a few degrees off on
 its own, and differently: the refined pose is the mean of the poses from the best-fitting
@@ -35,6 +44,7 @@ from scipy.spatial import cKDTree
 from manip_system.core.config import require_positive
 
 _KEYS = ("points", "offsets", "config")
+_COARSE = "coarse_"  # the coarse patches' keys in a state
 
 
 @dataclass(frozen=True)
@@ -77,13 +87,17 @@ class DemoPatches:
         points: ``[P, 3]`` float64 patch points in G [m], the demonstrations' one after the other.
         offsets: ``[D + 1]`` int64: demonstration d's points are ``points[offsets[d]:offsets[d + 1]]``.
         config: how they were cut and how candidates are aligned to them.
+        coarse: the same demonstrations' wider patches, aligned to first (see the module), or None.
     """
 
     points: np.ndarray
     offsets: np.ndarray
     config: PatchConfig = PatchConfig()
+    coarse: DemoPatches | None = None
 
     def __post_init__(self) -> None:
+        if self.coarse is not None and (not isinstance(self.coarse, DemoPatches) or self.coarse.coarse is not None):
+            raise ValueError("DemoPatches.coarse must be DemoPatches without coarse patches of their own, or None")
         p = np.asarray(self.points, dtype=np.float64)
         o = np.asarray(self.offsets, dtype=np.int64)
         if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
@@ -102,20 +116,26 @@ class DemoPatches:
 
     def state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for a checkpoint (see :meth:`from_state`)."""
-        return {
+        state = {
             "points": torch.as_tensor(self.points, dtype=torch.float32),
             "offsets": torch.as_tensor(self.offsets, dtype=torch.int64),
             "config": config_tensor(self.config, _CONFIG_ORDER),
         }
+        if self.coarse is not None:
+            state.update({_COARSE + k: v for k, v in self.coarse.state().items()})
+        return state
 
     @classmethod
     def from_state(cls, state: dict) -> DemoPatches:
-        """Rebuild from :meth:`state`; a ValueError names what is missing or malformed."""
+        """Rebuild from :meth:`state` (the coarse patches under keys prefixed ``coarse_``; a state
+        without them has none); a ValueError names what is missing or malformed."""
         config = config_from_state(state, _KEYS, "patches", PatchConfig, _CONFIG_ORDER, ("iterations", "min_points"))
         return cls(
             points=torch.as_tensor(state["points"]).double().numpy(),
             offsets=torch.as_tensor(state["offsets"]).numpy(),
             config=config,
+            coarse=(cls.from_state({k[len(_COARSE):]: v for k, v in state.items() if k.startswith(_COARSE)})
+                    if any(k.startswith(_COARSE) for k in state) else None),
         )
 
 
@@ -145,6 +165,20 @@ _SCREEN_STEPS, _KEEP = 3, 3
 _AGREE_SHIFT, _AGREE_TURN = 0.008, 0.105
 
 _CONFIG_ORDER = ("radius", "trim", "iterations", "min_points", "max_shift", "max_turn", "voxel")
+
+#: How the coarse patches are cut and aligned: 6 cm around G at 4 mm voxels (a bottle's cap with its
+#: neck and shoulder, a stretch of a mug's rim with the wall below), corrections up to 8 cm and
+#: 0.6 rad trusted. Measured on the 20 held-out scenes per split: a 5 cm patch trusting 6 cm and
+#: 0.5 rad took the mug's all-combined top-1 to 0.85 only (0.95 with these).
+COARSE_PATCHES = PatchConfig(radius=0.06, trim=0.015, max_shift=0.08, max_turn=0.6, voxel=0.004)
+#: The fit that ranks a refined candidate weighs, by this much, how far the patch's points lie from
+#: the aligned scene points, beside how far those lie from the patch (each capped at ``trim``): the
+#: scene around a grasp 1.5-2 cm above a mug's rim lies on the demonstrations' wall below their
+#: grasp and fits it well one way, while their rim and wall above G find nothing. Measured with the
+#: coarse patches on the mug's 20 held-out scenes per split: 92 of 100 one way, 96 both ways.
+_BACK_WEIGHT = 0.5
+#: A coarse alignment that moved a candidate less than this [m], [rad] is not refined again.
+_MOVED_SHIFT, _MOVED_TURN = 0.002, np.radians(1.0)
 
 
 @dataclass(frozen=True)
@@ -181,16 +215,18 @@ def voxel_thin(xyz: np.ndarray, size: float) -> np.ndarray:
     return xyz[np.sort(first)]
 
 
-def build_patches(demos, stage: str, config: PatchConfig | None = None) -> DemoPatches:
+def build_patches(demos, stage: str, config: PatchConfig | None = None,
+                  coarse: PatchConfig | None = COARSE_PATCHES) -> DemoPatches:
     """Cut the patch of every demonstration of ``stage`` (``demo.stage(stage)``: its scene cloud in
-    W and its demonstrated X_WG); a demonstration with fewer than ``min_points`` scene points near
-    its pose gives none.
+    W and its demonstrated X_WG), and with ``coarse`` their coarse patches as well (None: none); a
+    demonstration with fewer than ``min_points`` scene points near its pose gives none.
 
     Raises:
         ValueError: no demonstration gives a patch.
     """
     config = config or PatchConfig()
     demos = list(demos)
+    wide = None if coarse is None else build_patches(demos, stage, coarse, coarse=None)
     parts = []
     for demo in demos:
         s = demo.stage(stage)
@@ -202,7 +238,7 @@ def build_patches(demos, stage: str, config: PatchConfig | None = None) -> DemoP
         raise ValueError(f"none of {len(demos)} demonstrations has {config.min_points} scene points within "
                          f"{config.radius + config.trim:g} m of its {stage} pose")
     offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
-    return DemoPatches(np.concatenate(parts), offsets, config)
+    return DemoPatches(np.concatenate(parts), offsets, config, wide)
 
 
 def _kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -217,9 +253,10 @@ def _kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _fit(q0: np.ndarray, tree: cKDTree, target: np.ndarray, cfg: PatchConfig, T: np.ndarray,
-         iterations: int) -> tuple[np.ndarray, float]:
+         iterations: int, both_ways: bool = False) -> tuple[np.ndarray, float]:
     """Align the points ``q0`` (in the candidate's G) to one patch, starting from Δ = ``T``, for
-    at most ``iterations`` steps: (Δ, residual)."""
+    at most ``iterations`` steps: (Δ, residual); with ``both_ways`` the residual also counts the
+    patch's points that the aligned scene points do not cover (see :data:`_BACK_WEIGHT`)."""
     for _ in range(iterations):
         q = q0 @ T[:3, :3].T + T[:3, 3]
         near = np.linalg.norm(q, axis=1) < cfg.radius
@@ -238,17 +275,44 @@ def _fit(q0: np.ndarray, tree: cKDTree, target: np.ndarray, cfg: PatchConfig, T:
     if len(q) < cfg.min_points:
         return T, np.inf
     dist, _ = tree.query(q, distance_upper_bound=cfg.trim)
-    return T, float(np.mean(np.minimum(dist, cfg.trim) ** 2))
+    residual = float(np.mean(np.minimum(dist, cfg.trim) ** 2))
+    if not both_ways:
+        return T, residual
+    q = q0 @ T[:3, :3].T + T[:3, 3]
+    back, _ = cKDTree(q[np.linalg.norm(q, axis=1) < cfg.radius + cfg.trim]).query(
+        target[np.linalg.norm(target, axis=1) < cfg.radius], distance_upper_bound=cfg.trim)
+    return T, (1.0 - _BACK_WEIGHT) * residual + _BACK_WEIGHT * float(np.mean(np.minimum(back, cfg.trim) ** 2))
 
 
 def refine_poses(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches) -> Refined:
-    """Align each candidate ``X_WG [K, 4, 4]`` to the patch it fits best (see the module docstring).
+    """Align each candidate ``X_WG [K, 4, 4]`` to the patch it fits best (see the module docstring):
+    with coarse patches, from the candidate and from its coarse alignment, keeping the better fit.
 
     Args:
         X_WG: candidate poses of G in W.
         scene_xyz_W: ``[N, 3]`` scene cloud in W [m].
         patches: the demonstrations' patches.
     """
+    X = np.array(X_WG, dtype=np.float64).reshape(-1, 4, 4)
+    if patches.coarse is None:
+        return _refine(X, scene_xyz_W, patches)
+    K = len(X)
+    coarse = _refine(X, scene_xyz_W, patches.coarse)
+    # where the coarse alignment moved a candidate (at least 2 mm or 1 degree), refine from there too
+    moved = np.flatnonzero((coarse.shift > _MOVED_SHIFT) | (coarse.turn > _MOVED_TURN))
+    r = _refine(np.concatenate([X, coarse.X_WG[moved]]), scene_xyz_W, patches)
+    best = np.arange(K)
+    for j, k in enumerate(moved):
+        if r.residual[K + j] < r.residual[k]:
+            best[k] = K + j
+    shift, turn = r.shift[best], r.turn[best]
+    for k in np.flatnonzero(best >= K):  # corrections measured from the candidate itself
+        shift[k], turn[k] = pose_distance(X[k], r.X_WG[best[k]])
+    return Refined(r.X_WG[best], r.residual[best], r.patch[best], shift, turn)
+
+
+def _refine(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches) -> Refined:
+    """:func:`refine_poses` on ``patches`` alone (their coarse patches left out)."""
     cfg = patches.config
     X = np.array(X_WG, dtype=np.float64).reshape(-1, 4, 4)
     K = len(X)
@@ -270,7 +334,7 @@ def refine_poses(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches
         # A few steps against every patch, then the best few to convergence.
         fits = [_fit(q0, tree, target, cfg, np.eye(4), _SCREEN_STEPS) for tree, target in zip(trees, targets)]
         order = np.argsort([r for _, r in fits], kind="stable")[:_KEEP]
-        fits = {int(d): _fit(q0, trees[d], targets[d], cfg, fits[d][0], cfg.iterations) for d in order
+        fits = {int(d): _fit(q0, trees[d], targets[d], cfg, fits[d][0], cfg.iterations, both_ways=True) for d in order
                 if np.isfinite(fits[d][1])}
         # the trusted corrections, as refined poses
         poses = {d: X[k] @ np.linalg.inv(T) for d, (T, r) in fits.items()

@@ -18,6 +18,7 @@ from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import dataset_fingerprint, save_demo, synthetic_demo
 from manip_system.learning.pose_model import PoseModel
 from manip_system.learning.refine import (
+    COARSE_PATCHES,
     DemoPatches,
     PatchConfig,
     build_patches,
@@ -109,6 +110,24 @@ def test_refinement_is_left_equivariant(world) -> None:
     assert np.allclose(moved.residual, r.residual, rtol=1e-6, atol=1e-12)
 
 
+def test_coarse_patches_reach_candidates_the_fine_ones_miss(world) -> None:
+    # 3 cm and 15 degrees off: beyond the fine patches' reach, within the coarse ones'.
+    scene, X_demo, patches = world
+    X = _perturbed(X_demo, 8, 7, shift=0.03, turn=np.radians(15.0))
+    assert patches.coarse is not None and patches.coarse.config == COARSE_PATCHES
+    fine = DemoPatches(patches.points, patches.offsets, patches.config)
+    for k, (x, y) in enumerate(zip(refine_poses(X, scene, fine).X_WG, refine_poses(X, scene, patches).X_WG)):
+        assert _errors(x, X_demo)[0] > 0.005, k  # the fine patches alone leave it centimetres off
+        dp, da = _errors(y, X_demo)
+        assert dp < 5e-4 and da < 0.5, (k, dp, da)
+    near = _perturbed(X_demo, 3, 2, shift=0.004, turn=np.radians(4.0))  # within both reaches
+    alone, with_coarse = refine_poses(near, scene, fine), refine_poses(near, scene, patches)
+    assert np.all(with_coarse.residual <= alone.residual)  # the better fit is kept
+    assert all(_errors(y, X_demo)[0] < 5e-4 and _errors(y, X_demo)[1] < 0.5 for y in with_coarse.X_WG)
+    assert np.allclose((with_coarse.shift, with_coarse.turn),
+                       np.array([pose_distance(x, y) for x, y in zip(near, with_coarse.X_WG)]).T)
+
+
 def test_untrusted_or_empty_fits_leave_the_candidate(world) -> None:
     scene, X_demo, patches = world
     far = X_demo @ _pose([0, 0, 0], [0.3, 0.0, 0.0])  # nothing around it
@@ -155,6 +174,13 @@ def test_patches_round_trip_and_bad_input(world) -> None:
     back = DemoPatches.from_state(patches.state())
     assert len(back) == 1 and back.config == patches.config
     assert np.allclose(back.points, patches.points, atol=1e-7) and np.array_equal(back.offsets, patches.offsets)
+    assert back.coarse.config == COARSE_PATCHES and np.allclose(back.coarse.points, patches.coarse.points, atol=1e-7)
+    r = np.linalg.norm(patches.coarse.points, axis=1)  # 6 cm around G, plus the 1.5 cm trim
+    assert r.max() < 0.075 and np.mean(r > 0.04) > 0.3
+    older = {k: v for k, v in patches.state().items() if not k.startswith("coarse_")}  # a file from before
+    assert DemoPatches.from_state(older).coarse is None
+    with pytest.raises(ValueError, match="coarse"):
+        DemoPatches(patches.points, patches.offsets, coarse=patches)
     assert np.all(np.linalg.norm(patches.patch(0), axis=1) < 0.04)  # radius + trim
     with pytest.raises(ValueError, match="patches need the keys"):
         DemoPatches.from_state({"points": torch.zeros(3, 3)})
