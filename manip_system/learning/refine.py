@@ -17,12 +17,14 @@ larger than ``max_shift`` / ``max_turn`` is not trusted (the alignment slid onto
 candidate with no trusted alignment keeps its pose and counts as fitting worst.
 
 A patch 3 cm around G only reaches candidates a few centimetres off, and on unseen instances in
-clutter many land just beyond that: on the grasp cloud's own object, on its body or the far side of
-a rim. So every candidate is first aligned to the demonstrations' *coarse* patches (6 cm around G,
+clutter many land just beyond that, still on the object: on a bottle's shoulder, on a mug's wall
+2-3 cm below its rim. So every candidate is first aligned to the demonstrations' *coarse* patches (6 cm around G,
 thinner, corrections up to 8 cm and 0.6 rad trusted: :data:`COARSE_PATCHES`, stored as
 :attr:`DemoPatches.coarse`), and the fine alignment runs both from the candidate and from where the
-coarse one put it; the better fine fit is kept. On the 20 held-out all-combined scenes per task
-this took the shipped pick models' top-1 from 0.85 to 0.95 (mug) and from 0.85 to 0.90 (bottle).
+coarse one put it; the better fine fit is kept. Together with the fit counted both ways (above),
+on the held-out scenes this took the shipped mug pick's all-combined top-1 from 0.675 to 0.90 on 40
+scenes and its five splits from 92 to 96 of 100 at 20 scenes each (the coarse patches alone: 92),
+and the bottle's all combined from 0.85 to 0.90 (docs/measured.md).
 
 Each demonstration's instance differs from the scene's, so each alignment is a few degrees off on
 its own, and differently: the refined pose is the mean of the poses from the best-fitting
