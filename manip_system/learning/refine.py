@@ -189,8 +189,9 @@ class Refined:
 
     Attributes:
         X_WG: ``[K, 4, 4]`` refined poses (a candidate not refined keeps its pose).
-        residual: ``[K]`` mean squared distance [m²] of the scene points near each refined pose to
-            the patch it fits best, each capped at ``trim``; ``trim²`` where nothing was fitted.
+        residual: ``[K]`` mean squared distance [m²] between the scene points near each refined
+            pose and the patch it fits best, each capped at ``trim`` and taken both ways (weighted
+            by :data:`_BACK_WEIGHT`); ``trim²`` where nothing was fitted.
         patch: ``[K]`` index of that demonstration, -1 where nothing was fitted.
         shift, turn: ``[K]`` size of each correction [m], [rad] (0 where nothing was fitted).
     """
