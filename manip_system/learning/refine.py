@@ -256,10 +256,11 @@ def _kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _fit(q0: np.ndarray, tree: cKDTree, target: np.ndarray, cfg: PatchConfig, T: np.ndarray,
-         iterations: int, both_ways: bool = False) -> tuple[np.ndarray, float]:
+         iterations: int, inner: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Align the points ``q0`` (in the candidate's G) to one patch, starting from Δ = ``T``, for
-    at most ``iterations`` steps: (Δ, residual); with ``both_ways`` the residual also counts the
-    patch's points that the aligned scene points do not cover (see :data:`_BACK_WEIGHT`)."""
+    at most ``iterations`` steps: (Δ, residual); given ``inner`` (the patch's points within
+    ``radius`` of G) the residual is taken both ways, counting those the aligned scene points do
+    not cover (see :data:`_BACK_WEIGHT`)."""
     for _ in range(iterations):
         q = q0 @ T[:3, :3].T + T[:3, 3]
         near = np.linalg.norm(q, axis=1) < cfg.radius
@@ -274,16 +275,14 @@ def _fit(q0: np.ndarray, tree: cKDTree, target: np.ndarray, cfg: PatchConfig, T:
         if np.linalg.norm(step[:3, 3]) < 1e-5 and np.trace(step[:3, :3]) > 3.0 - 1e-7:
             break
     q = q0 @ T[:3, :3].T + T[:3, 3]
-    q = q[np.linalg.norm(q, axis=1) < cfg.radius]
-    if len(q) < cfg.min_points:
+    r = np.linalg.norm(q, axis=1)
+    if np.count_nonzero(r < cfg.radius) < cfg.min_points:
         return T, np.inf
-    dist, _ = tree.query(q, distance_upper_bound=cfg.trim)
+    dist, _ = tree.query(q[r < cfg.radius], distance_upper_bound=cfg.trim)
     residual = float(np.mean(np.minimum(dist, cfg.trim) ** 2))
-    if not both_ways:
+    if inner is None:
         return T, residual
-    q = q0 @ T[:3, :3].T + T[:3, 3]
-    back, _ = cKDTree(q[np.linalg.norm(q, axis=1) < cfg.radius + cfg.trim]).query(
-        target[np.linalg.norm(target, axis=1) < cfg.radius], distance_upper_bound=cfg.trim)
+    back, _ = cKDTree(q[r < cfg.radius + cfg.trim]).query(inner, distance_upper_bound=cfg.trim)
     return T, (1.0 - _BACK_WEIGHT) * residual + _BACK_WEIGHT * float(np.mean(np.minimum(back, cfg.trim) ** 2))
 
 
@@ -305,9 +304,8 @@ def refine_poses(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches
     moved = np.flatnonzero((coarse.shift > _MOVED_SHIFT) | (coarse.turn > _MOVED_TURN))
     r = _refine(np.concatenate([X, coarse.X_WG[moved]]), scene_xyz_W, patches)
     best = np.arange(K)
-    for j, k in enumerate(moved):
-        if r.residual[K + j] < r.residual[k]:
-            best[k] = K + j
+    better = r.residual[K:] < r.residual[moved]
+    best[moved[better]] = K + np.flatnonzero(better)
     shift, turn = r.shift[best], r.turn[best]
     for k in np.flatnonzero(best >= K):  # corrections measured from the candidate itself
         shift[k], turn[k] = pose_distance(X[k], r.X_WG[best[k]])
@@ -328,6 +326,7 @@ def _refine(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches) -> 
     scene_tree = cKDTree(scene)
     targets = [patches.patch(d) for d in range(len(patches))]
     trees = [cKDTree(t) for t in targets]
+    inners = [t[np.linalg.norm(t, axis=1) < cfg.radius] for t in targets]
     reach = cfg.radius + cfg.max_shift + cfg.radius * cfg.max_turn
     for k in range(K):
         local = scene[scene_tree.query_ball_point(X[k, :3, 3], reach)]
@@ -337,7 +336,7 @@ def _refine(X_WG: np.ndarray, scene_xyz_W: np.ndarray, patches: DemoPatches) -> 
         # A few steps against every patch, then the best few to convergence.
         fits = [_fit(q0, tree, target, cfg, np.eye(4), _SCREEN_STEPS) for tree, target in zip(trees, targets)]
         order = np.argsort([r for _, r in fits], kind="stable")[:_KEEP]
-        fits = {int(d): _fit(q0, trees[d], targets[d], cfg, fits[d][0], cfg.iterations, both_ways=True) for d in order
+        fits = {int(d): _fit(q0, trees[d], targets[d], cfg, fits[d][0], cfg.iterations, inners[d]) for d in order
                 if np.isfinite(fits[d][1])}
         # the trusted corrections, as refined poses
         poses = {d: X[k] @ np.linalg.inv(T) for d, (T, r) in fits.items()
