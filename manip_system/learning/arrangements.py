@@ -120,6 +120,10 @@ class ArrangementConfig:
             peg's stretch through a mug's handle, and that part of the handle) [m].
         local_steps: fine alignment steps on the local parts alone, after each registration and
             each fixture alignment (0: none; see :func:`refine_releases`).
+        end_slide: an end-on arrangement is first slid along the way its object meets the
+            fixture, to the best fit within this much either way [m] (:func:`slide_end_on`; 0:
+            not slid).
+        end_slide_step: the spacing of the slides tried [m].
     """
 
     held_margin: float = 0.02
@@ -143,13 +147,16 @@ class ArrangementConfig:
     end_on_fraction: float = 0.5
     local_radius: float = 0.03
     local_steps: int = 10
+    end_slide: float = 0.07
+    end_slide_step: float = 0.01
 
     def __post_init__(self) -> None:
         require_positive(self, "held_margin", "held_slack", "fixture_radius", "trim", "coarse_trim", "max_shift", "max_turn",
                          "agree_shift", "agree_turn", "contact_radius", "far_weight", "end_on_fraction",
-                         "local_radius")
-        if not (np.isfinite(self.voxel) and self.voxel >= 0):
-            raise ValueError(f"ArrangementConfig.voxel must be >= 0, got {self.voxel!r}")
+                         "local_radius", "end_slide_step")
+        for name in ("voxel", "end_slide"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"ArrangementConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         for name, lo in [(n, 1) for n in _INT_FIELDS] + [("local_steps", 0)]:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
@@ -495,6 +502,34 @@ def match_far_end(T: np.ndarray, held_d: np.ndarray, held_now: np.ndarray, u_d: 
     return out
 
 
+def slide_end_on(A: np.ndarray, fixture: np.ndarray, u_d: np.ndarray, tree: cKDTree,
+                 cfg: ArrangementConfig) -> np.ndarray:
+    """Arrangements ``A [S, 4, 4]`` (G_d to W) of an end-on demonstration, each slid along its way
+    ``u_d`` (a unit direction in G_d: the object's axis towards the part that meets the fixture) to
+    the slide of the :attr:`~ArrangementConfig.end_slide_step` grid within
+    :attr:`~ArrangementConfig.end_slide` that fits its ``fixture`` points best (the mean squared
+    distance to the scene ``tree``, each capped at ``coarse_trim``; the nearer slide on a tie).
+
+    A release of a held object met end-on is least pinned along that way: on raised trays the
+    sampled releases stood the bottle 2-7 cm low, through the plate, beyond the coarse alignment's
+    reach. Only the slides are searched, on every third fixture point; the alignments go on from the
+    best one.
+    """
+    if cfg.end_slide <= 0 or len(A) == 0:
+        return A
+    n = int(np.floor(cfg.end_slide / cfg.end_slide_step + 1e-9))
+    steps = np.arange(-n, n + 1) * cfg.end_slide_step
+    steps = steps[np.argsort(np.abs(steps), kind="stable")]  # 0 first: ties keep the nearer slide
+    u = A[:, :3, :3] @ u_d  # [S, 3] in W
+    P = _apply(A, fixture[::_SCREEN_STRIDE])  # [S, N, 3]
+    moved = P[:, None] + steps[None, :, None, None] * u[:, None, None, :]  # [S, L, N, 3]
+    d, _ = tree.query(moved.reshape(-1, 3), distance_upper_bound=cfg.coarse_trim)
+    cost = np.mean(np.minimum(d, cfg.coarse_trim).reshape(len(A), len(steps), -1) ** 2, axis=2)
+    out = np.array(A, dtype=np.float64)
+    out[:, :3, 3] += steps[np.argmin(cost, axis=1)][:, None] * u
+    return out
+
+
 def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.ndarray,
                     arrangements: DemoArrangements) -> Refined:
     """Refine each release candidate ``X_WG [K, 4, 4]`` on the arrangement it fits best (see the
@@ -532,8 +567,13 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     if not demos:
         return Refined(X, residual, best_demo, shift, turn)
     tree = cKDTree(scene)
+
+    def place(d: int) -> np.ndarray:  # demonstration d's arrangement where each candidate puts it
+        A, u = X @ regs[d][0], arrangements.far_ends[d]
+        return A if u is None else slide_end_on(A, arrangements.fixture_points(d), u, tree, cfg)
+
     # A few steps for every (candidate, demonstration), then each candidate's best few to the end.
-    fits = dict(zip(demos, _map(lambda d: _align(arrangements.fixture_points(d), tree, X @ regs[d][0],
+    fits = dict(zip(demos, _map(lambda d: _align(arrangements.fixture_points(d), tree, place(d),
                                                  _schedule(cfg, _SCREEN_STEPS), min_points=cfg.min_points), demos)))
     total = np.stack([fits[d][1] + regs[d][1] for d in demos], axis=1)  # [K, D']
     keep = np.argsort(total, axis=1, kind="stable")[:, :cfg.keep]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -314,6 +315,37 @@ def test_an_object_met_end_on_is_released_on_its_far_end() -> None:
     sunk = refine_releases(X, scene, grasp, off)
     sunk_gap = base_depth(sunk.X_WG)
     assert np.min(sunk_gap) > 0.126, sunk_gap  # without: the base under the plate's top (0.124)
+
+
+def test_a_release_sunk_through_the_plate_is_slid_back_onto_it() -> None:
+    """Releases 5 cm too deep (the bottle through the plate, as the sampler proposes on raised
+    trays) are beyond the coarse alignment's 2.5 cm reach; sliding the end-on arrangement along the
+    bottle's axis first stands them on the plate."""
+    rng = np.random.default_rng(3)
+    X_d = _pose([np.pi, 0.0, 0.0], [0.5, 0.1, 0.3])
+    L, plate = 0.12, 0.124
+    demo = _Demo(_Stage(_cloud(_move(X_d, _tray(rng, plate)), "W"), _cloud(_bottle(rng, L), "G"), X_d))
+    arrangements = build_arrangements([demo])
+    D = _pose([-0.3, 0.2, 1.1], [0.2, 0.1, -0.1])
+    scene = _move(D @ X_d, _tray(np.random.default_rng(4), plate))
+    grasp = _bottle(np.random.default_rng(5), L)
+    X_true = D @ X_d
+    X = _perturbed(X_true @ _pose([0, 0, 0], [0.0, 0.0, 0.05]), 4, 7, shift=0.004, turn=np.radians(3.0))
+
+    def base_depth(X_WG: np.ndarray) -> np.ndarray:  # the base's depth beyond the demonstrated gripper
+        return np.array([_move(np.linalg.inv(X_true) @ x, np.array([[0.0, 0.0, L]]))[0, 2] for x in X_WG])
+
+    assert np.all(base_depth(X) > plate + 0.04)
+    slid = refine_releases(X, scene, grasp, arrangements)
+    assert np.all(np.abs(base_depth(slid.X_WG) - L) < 0.004), base_depth(slid.X_WG)
+    assert max(_errors(x, X_true)[1] for x in slid.X_WG) < 2.0  # degrees
+    cfg = dataclasses.replace(arrangements.config, end_slide=0.0)
+    off = DemoArrangements(arrangements.held, arrangements.held_offsets, arrangements.fixture,
+                           arrangements.fixture_offsets, cfg)
+    stuck = refine_releases(X, scene, grasp, off)
+    assert np.min(base_depth(stuck.X_WG)) > plate + 0.02, base_depth(stuck.X_WG)  # still through it
+    with pytest.raises(ValueError, match="end_slide"):
+        ArrangementConfig(end_slide=-0.01)
 
 
 def test_a_handle_round_a_peg_is_not_end_on(world) -> None:
