@@ -53,6 +53,7 @@ from functools import cached_property
 
 import numpy as np
 import torch
+from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from manip_system.core.config import require_positive
@@ -76,6 +77,12 @@ _CONFIG_ORDER = ("held_margin", "held_slack", "fixture_radius", "trim", "coarse_
 _SCREEN_STEPS, _KEEP = 4, 3
 #: A registration's starts are screened on every ``_SCREEN_STRIDE``-th point.
 _SCREEN_STRIDE = 3
+#: A round object met end-on has its axis fitted on the far part of it, this fraction of its length
+#: (a bottle's body, not its neck and cap), and the fit is used where its points lie within
+#: ``AXIS_RMS`` [m] (root mean square) of the fitted cylinder.
+AXIS_PART, AXIS_RMS = 0.5, 0.003
+#: Slides of an end-on arrangement are scored on every ``_SLIDE_STRIDE``-th fixture point.
+_SLIDE_STRIDE = 6
 #: An object's far end along a direction: this quantile of its points' projections (robust to a few
 #: stray points).
 FAR_END_QUANTILE = 0.98
@@ -271,6 +278,13 @@ class DemoArrangements:
             end = np.quantile(held @ u, FAR_END_QUANTILE)
             out.append(u if np.mean(fixture @ u > end - END_MARGIN) >= self.config.end_on_fraction else None)
         return out
+
+    @cached_property
+    def axes(self) -> list[np.ndarray | None]:
+        """Per demonstration, its held object's axis in G_d (:func:`cylinder_axis`, pointing the
+        way of :attr:`far_ends`) where it meets the fixture end-on and is round, else None."""
+        return [None if u is None else cylinder_axis(self.held_points(d), u)
+                for d, u in enumerate(self.far_ends)]
 
     def state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for a checkpoint (see :meth:`from_state`)."""
@@ -502,6 +516,61 @@ def match_far_end(T: np.ndarray, held_d: np.ndarray, held_now: np.ndarray, u_d: 
     return out
 
 
+def cylinder_axis(xyz: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+    """The axis direction of a round object's points ``xyz [N, 3]``, fitted as a cylinder (robust
+    least squares on the distances to its axis) on the part :data:`AXIS_PART` of its length
+    furthest along ``u`` (a unit guess of the axis, a few degrees off at most, which it is started
+    from and points the same way as); None where fewer than 30 points make that part or they lie
+    further than :data:`AXIS_RMS` from the cylinder (the object is not round).
+
+    A held object seen from one side is a partial cylinder: on the held-out bottles this fit put
+    the axis within 1.0 degree of the truth (median 0.3), where registering the demonstrated
+    bottles of other sizes onto it tilted them a median 1.9 and up to 15 degrees off it.
+    """
+    u = np.asarray(u, dtype=np.float64) / np.linalg.norm(u)
+    t = xyz @ u
+    lo, hi = np.quantile(t, [1.0 - FAR_END_QUANTILE, FAR_END_QUANTILE])
+    part = xyz[t >= hi - AXIS_PART * (hi - lo)]
+    if len(part) < 30:
+        return None
+    e1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    c0 = part.mean(axis=0)
+
+    def axis_of(x: np.ndarray) -> np.ndarray:
+        a = u + x[0] * e1 + x[1] * e2
+        return a / np.linalg.norm(a)
+
+    def off_surface(x: np.ndarray) -> np.ndarray:  # x: axis tilt (2), axis offset (2), radius
+        a, d = axis_of(x), part - (c0 + x[2] * e1 + x[3] * e2)
+        return np.linalg.norm(d - (d @ a)[:, None] * a, axis=1) - x[4]
+
+    radial = (part - c0) - ((part - c0) @ u)[:, None] * u
+    fit = least_squares(off_surface, np.array([0.0, 0.0, 0.0, 0.0, np.linalg.norm(radial, axis=1).mean()]),
+                        loss="soft_l1", f_scale=0.002)
+    if not fit.success or np.sqrt(np.mean(fit.fun ** 2)) > AXIS_RMS:
+        return None
+    return axis_of(fit.x)
+
+
+def align_axis(T: np.ndarray, held_d: np.ndarray, a_d: np.ndarray, a_now: np.ndarray) -> np.ndarray:
+    """The registration ``T`` [4, 4] (G_d to G) turned, about its moved held points' centroid, by the
+    least rotation that takes the demonstration's axis ``a_d`` (in G_d) onto the current ``a_now``
+    (in G): the turn about the axis and the offset stay the registration's."""
+    a = T[:3, :3] @ a_d
+    v, c = np.cross(a, a_now), float(np.clip(a @ a_now, -1.0, 1.0))
+    if np.linalg.norm(v) < 1e-12:
+        return T
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    R = np.eye(3) + K + K @ K / (1.0 + c)  # Rodrigues: a onto a_now
+    p = (held_d @ T[:3, :3].T + T[:3, 3]).mean(axis=0)
+    out = np.eye(4)
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = R @ (T[:3, 3] - p) + p
+    return out
+
+
 def slide_end_on(A: np.ndarray, fixture: np.ndarray, u_d: np.ndarray, tree: cKDTree,
                  cfg: ArrangementConfig) -> np.ndarray:
     """Arrangements ``A [S, 4, 4]`` (G_d to W) of an end-on demonstration, each slid along its way
@@ -512,8 +581,8 @@ def slide_end_on(A: np.ndarray, fixture: np.ndarray, u_d: np.ndarray, tree: cKDT
 
     A release of a held object met end-on is least pinned along that way: on raised trays the
     sampled releases stood the bottle 2-7 cm low, through the plate, beyond the coarse alignment's
-    reach. Only the slides are searched, on every third fixture point; the alignments go on from the
-    best one.
+    reach. Only the slides are searched, on every :data:`_SLIDE_STRIDE`-th fixture point; the
+    alignments go on from the best one.
     """
     if cfg.end_slide <= 0 or len(A) == 0:
         return A
@@ -521,7 +590,7 @@ def slide_end_on(A: np.ndarray, fixture: np.ndarray, u_d: np.ndarray, tree: cKDT
     steps = np.arange(-n, n + 1) * cfg.end_slide_step
     steps = steps[np.argsort(np.abs(steps), kind="stable")]  # 0 first: ties keep the nearer slide
     u = A[:, :3, :3] @ u_d  # [S, 3] in W
-    P = _apply(A, fixture[::_SCREEN_STRIDE])  # [S, N, 3]
+    P = _apply(A, fixture[::_SLIDE_STRIDE])  # [S, N, 3]
     moved = P[:, None] + steps[None, :, None, None] * u[:, None, None, :]  # [S, L, N, 3]
     d, _ = tree.query(moved.reshape(-1, 3), distance_upper_bound=cfg.coarse_trim)
     cost = np.mean(np.minimum(d, cfg.coarse_trim).reshape(len(A), len(steps), -1) ** 2, axis=2)
@@ -554,14 +623,22 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     if K == 0 or len(scene) < cfg.min_points or len(held_now) < cfg.min_points:
         return Refined(X, residual, best_demo, shift, turn)
     held_tree = cKDTree(held_now)
-    def register(d: int) -> tuple[np.ndarray, float]:
-        held_d, u = arrangements.held_points(d), arrangements.far_ends[d]
-        T, r = register_held(held_d, held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
-        if np.isfinite(r):  # end-on: the far ends matched; otherwise finished on the local part
-            T = (register_local(T, held_d, arrangements.local_parts[d][0], held_now, held_tree, cfg) if u is None
-                 else match_far_end(T, held_d, held_now, u))
-        return T, r
 
+    def register(d: int) -> tuple[np.ndarray, float]:
+        held_d, u, a_d = arrangements.held_points(d), arrangements.far_ends[d], arrangements.axes[d]
+        T, r = register_held(held_d, held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
+        if not np.isfinite(r):
+            return T, r
+        if u is None:  # finished on the local part
+            return register_local(T, held_d, arrangements.local_parts[d][0], held_now, held_tree, cfg), r
+        # end-on: a round object's axes aligned (the registration tilts one of another size), then
+        # the far ends matched
+        a_now = None if a_d is None else cylinder_axis(held_now, T[:3, :3] @ a_d)
+        if a_now is not None:
+            T = align_axis(T, held_d, a_d, a_now)
+        return match_far_end(T, held_d, held_now, u), r
+
+    _ = arrangements.axes, arrangements.far_ends  # cached before the threads share them
     regs = _map(register, range(len(arrangements)))
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
     if not demos:

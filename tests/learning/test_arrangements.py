@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +16,9 @@ from manip_system.core.types import PointCloud
 from manip_system.learning.arrangements import (
     ArrangementConfig,
     DemoArrangements,
+    align_axis,
     build_arrangements,
+    cylinder_axis,
     held_points,
     is_arrangements_state,
     refine_releases,
@@ -257,11 +260,12 @@ def test_refinement_is_the_same_on_one_thread_and_on_two(world) -> None:
         assert np.array_equal(getattr(one, name), getattr(two, name)), name
 
 
-def _bottle(rng: np.random.Generator, length: float) -> np.ndarray:
+def _bottle(rng: np.random.Generator, length: float, radius: float = 0.03, seen: float = 2 * np.pi) -> np.ndarray:
     """A bottle held by its cap in G, 2 mm apart: a neck (radius 1.2 cm) from the fingers to 3 cm
-    beyond them, then a body (radius 3 cm) to ``length`` [m] beyond them; plus finger points. Its
-    bottom faces away from the cameras that see it held, as it does in the station: no points."""
-    phi = np.linspace(0, 2 * np.pi, 95, endpoint=False)
+    beyond them, then a body (``radius`` [m]) to ``length`` [m] beyond them; plus finger points,
+    seen over ``seen`` [rad] of its round. Its bottom faces away from the cameras that see it
+    held, as it does in the station: no points."""
+    phi = np.linspace(0, seen, int(round(95 * seen / (2 * np.pi))), endpoint=False)
     zn = np.arange(0.0, 0.03, 0.002)
     zb = np.arange(0.03, length, 0.002)
 
@@ -269,7 +273,7 @@ def _bottle(rng: np.random.Generator, length: float) -> np.ndarray:
         return np.stack([np.tile(r * np.cos(phi), len(z)), np.tile(r * np.sin(phi), len(z)), np.repeat(z, len(phi))], 1)
 
     fingers = rng.uniform([-0.01, -0.01, -0.03], [0.01, 0.01, 0.015], (200, 3))
-    pts = np.concatenate([ring(0.012, zn), ring(0.03, zb), fingers])
+    pts = np.concatenate([ring(0.012, zn), ring(radius, zb), fingers])
     return pts + rng.normal(0.0, 2e-4, pts.shape)
 
 
@@ -346,6 +350,42 @@ def test_a_release_sunk_through_the_plate_is_slid_back_onto_it() -> None:
     assert np.min(base_depth(stuck.X_WG)) > plate + 0.02, base_depth(stuck.X_WG)  # still through it
     with pytest.raises(ValueError, match="end_slide"):
         ArrangementConfig(end_slide=-0.01)
+
+
+def test_a_wider_bottle_is_registered_on_its_axis() -> None:
+    """A bottle held in a held-out all-combined scene (body radius 4.0 cm, seen by the station's
+    cameras after the pick; ``tests/learning/data/held_bottle_wide.npz``, with its true axis in G)
+    and the shipped checkpoint's ten demonstrated ones (3.0-3.5 cm): registered alone, they tilt
+    off its axis by up to 12 degrees, which tilts the releases as much; with the fitted axes
+    aligned, by under 1.5 degrees."""
+    from manip_system.learning.pose_model import load_task_models
+
+    data = np.load(Path(__file__).parent / "data" / "held_bottle_wide.npz")
+    arrangements = load_task_models("bottle_on_tray", stages=("place",))["place"].patches
+    cfg = arrangements.config
+    held_now = held_points(data["grasp_xyz_G"].astype(np.float64), cfg)
+    truth = data["axis_G"] / np.linalg.norm(data["axis_G"])
+
+    def off_axis(T: np.ndarray, a_d: np.ndarray) -> float:
+        return float(np.degrees(np.arccos(min(1.0, abs(float((T[:3, :3] @ a_d) @ truth))))))
+
+    alone, aligned = [], []
+    for d in range(len(arrangements)):
+        a_d = arrangements.axes[d]
+        assert a_d is not None and abs(a_d[2]) > 0.999  # every demonstrated bottle hangs along z_G
+        T, r = register_held(arrangements.held_points(d), held_now, cfg, arrangements.contact_weights[d])
+        assert np.isfinite(r)
+        a_now = cylinder_axis(held_now, T[:3, :3] @ a_d)
+        assert a_now is not None
+        T2 = align_axis(T, arrangements.held_points(d), a_d, a_now)
+        assert np.allclose(T2[:3, :3] @ a_d, a_now, atol=1e-9)
+        alone.append(off_axis(T, a_d))
+        aligned.append(off_axis(T2, a_d))
+    assert max(alone) > 8.0 and np.median(alone) > 4.0, alone
+    assert max(aligned) < 1.5, aligned
+    # a cloud that is not round has no axis
+    box = np.random.default_rng(0).uniform([-0.05, -0.01, 0.03], [0.05, 0.01, 0.15], (800, 3))
+    assert cylinder_axis(box, np.array([0.0, 0.0, 1.0])) is None
 
 
 def test_a_handle_round_a_peg_is_not_end_on(world) -> None:
