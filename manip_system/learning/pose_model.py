@@ -14,12 +14,14 @@ example :data:`~manip_system.learning.sampler.FULL`). A model whose checkpoint h
 demonstrations' geometry (pick models their scene patches, :mod:`manip_system.learning.refine`;
 place models their arrangements of held object and fixture, :mod:`manip_system.learning.arrangements`)
 then refines the sampled candidates on it and ranks them by the fit (``scores`` = minus the fit's
-residual).
+residual). A refined pick model whose best grasp still fits badly samples again from fresh
+particles (:data:`RETRY_FIT`, :data:`PICK_RETRIES`).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +35,21 @@ from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import STAGES
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
-from manip_system.learning.refine import DemoPatches, refine_poses
+from manip_system.learning.refine import DemoPatches, Refined, refine_poses
 from manip_system.learning.sampler import FAST, SamplerConfig, ScoreFunction, sample_poses
 from manip_system.learning.templates import DemoTemplates
 from manip_system.learning.train import config_from_dict, load_patches, score_model_from_checkpoint
 
 #: How a model with patches uses them (see :class:`PoseModel`).
 REFINE_MODES = ("ranked", "alternate", "off")
+#: A refined pick whose best grasp fits its patch worse than this [m²] (the refinement's residual:
+#: mean squared distance, each point capped at the fine patches' 1 cm) is sampled again from fresh
+#: particles, up to :data:`PICK_RETRIES` more rounds, until one fits (:meth:`PoseModel.propose`).
+#: On the 40 all-combined held-out bottle scenes the valid top-1 grasps fitted at 4-12e-6 m² and
+#: the missed ones at 26-50e-6: 32 particles had not reached the cap in a large, cluttered scene.
+RETRY_FIT = 2.0e-5
+#: The most extra sampling rounds of a refined pick (see :data:`RETRY_FIT`).
+PICK_RETRIES = 3
 
 
 def refine_mode(refine: bool | str) -> str:
@@ -98,6 +108,9 @@ class PoseModel:
             the refined candidates ranked by fit; ``"alternate"`` refined ones (by fit) and the
             sampler's own (in its order) alternately, for a planner that needs their spread;
             ``"off"`` (or False) not at all.
+        retries: extra sampling rounds, from fresh particles, while the best refined candidate
+            fits worse than :data:`RETRY_FIT` (refined models only); None (the default):
+            :data:`PICK_RETRIES` for a pick model with patches, 0 for a place model.
     """
 
     def __init__(
@@ -112,6 +125,7 @@ class PoseModel:
         templates: DemoTemplates | None = None,
         patches: DemoPatches | DemoArrangements | None = None,
         refine: bool | str = True,
+        retries: int | None = None,
     ) -> None:
         if stage not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
@@ -129,6 +143,11 @@ class PoseModel:
             raise ValueError(f"patches must be DemoPatches, DemoArrangements or None, got {type(patches).__name__}")
         self.patches = patches
         self.refine = refine_mode(refine)
+        if retries is None:
+            retries = PICK_RETRIES if isinstance(patches, DemoPatches) else 0
+        if isinstance(retries, bool) or not isinstance(retries, (int, np.integer)) or retries < 0:
+            raise ValueError(f"retries must be an integer >= 0 or None, got {retries!r}")
+        self.retries = int(retries)
         self.info = dict(info or {})
 
     @classmethod
@@ -191,9 +210,13 @@ class PoseModel:
         class) or proposing as sampled (False, ``"off"``)."""
         return self._replace(refine=refine)
 
+    def with_retries(self, retries: int) -> PoseModel:
+        """The same model with at most ``retries`` extra sampling rounds (see :data:`RETRY_FIT`)."""
+        return self._replace(retries=retries)
+
     def _replace(self, **kw) -> PoseModel:
         args = dict(stage=self.stage, task=self.task, kernel=self.kernel, sampler=self.sampler, info=self.info,
-                    templates=self.templates, patches=self.patches, refine=self.refine)
+                    templates=self.templates, patches=self.patches, refine=self.refine, retries=self.retries)
         return PoseModel(self.model, **{**args, **kw})
 
     def propose(
@@ -223,7 +246,10 @@ class PoseModel:
         Returns:
             :class:`~manip_system.core.types.PoseProposals` with ``X_WG [K, 4, 4]`` (float64,
             metres), ``scores [K]`` non-increasing, ``stage`` and ``info`` (sampler, timings,
-            number of distinct modes found).
+            number of distinct modes found; for a refined model also ``sampling_rounds``: 1, or
+            more where the best refined candidate fitted worse than :data:`RETRY_FIT` and
+            :attr:`retries` allowed more rounds, each sampled from fresh particles and refined;
+            the best ``K`` fits of all rounds are returned).
 
         Raises:
             ValueError: empty clouds, NaN or infinite coordinates, colours outside [0, 1], wrong
@@ -243,38 +269,78 @@ class PoseModel:
         dtype, device = self.model.dtype, self.model.device
         scene_t = PointCloud.from_numpy(scene, dtype=dtype, device=device)
         grasp_t = PointCloud.from_numpy(grasp, dtype=dtype, device=device)
-        X, scores, info = sample_poses(
-            self.model,
-            scene_t,
-            grasp_t,
-            int(num_samples),
-            self.sampler,
-            self.kernel,
-            int(seed),
-            templates=self.templates,
-            floor_z=floor_z,
-            turn_over=self.stage == "place",
-        )
-        info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
-        if floor_z is not None:
-            info["floor_z"] = floor_z
-        out = core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
+
+        def sampled(round_seed: int) -> core_types.PoseProposals:
+            X, scores, info = sample_poses(
+                self.model,
+                scene_t,
+                grasp_t,
+                int(num_samples),
+                self.sampler,
+                self.kernel,
+                round_seed,
+                templates=self.templates,
+                floor_z=floor_z,
+                turn_over=self.stage == "place",
+            )
+            info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
+            if floor_z is not None:
+                info["floor_z"] = floor_z
+            return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
+
+        out = sampled(int(seed))
         if self.patches is None or self.refine == "off":
             return out
-        return refined_proposals(out, scene.xyz, self.patches, alternate=self.refine == "alternate",
-                                 grasp_xyz_G=grasp.xyz, floor_z=floor_z)
+        rounds = [(out, refine_candidates(out, scene.xyz, self.patches, grasp.xyz, floor_z))]
+        while len(rounds) <= self.retries and min(float(np.min(r.fit)) for _, r in rounds) > RETRY_FIT:
+            more = sampled(_round_seed(int(seed), len(rounds)))
+            rounds.append((more, refine_candidates(more, scene.xyz, self.patches, grasp.xyz, floor_z)))
+        out, refined = _merged(rounds) if len(rounds) > 1 else rounds[0]
+        ranked = ranked_proposals(out, refined, alternate=self.refine == "alternate", num=int(num_samples))
+        ranked.info["sampling_rounds"] = len(rounds)
+        return ranked
 
 
-def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
-                      patches: DemoPatches | DemoArrangements, *, alternate: bool = False,
-                      grasp_xyz_G: np.ndarray | None = None, floor_z: float | None = None) -> core_types.PoseProposals:
-    """``proposals`` refined on the demonstrations' geometry and ranked by the fit, best first:
-    grasps on ``patches`` (:func:`~manip_system.learning.refine.refine_poses`), releases on
-    arrangements (:func:`~manip_system.learning.arrangements.refine_releases`, which needs the
-    grasp cloud ``grasp_xyz_G``). ``scores`` become ``-residual`` [m²], the sampler's scores move to
-    ``info["sampler_scores"]`` and the corrections to ``info["refine_shift_m"]`` / ``["refine_turn_rad"]``.
-    Given ``floor_z`` (and ``grasp_xyz_G``), refined poses whose grasp cloud goes through the floor
-    (:func:`~manip_system.core.floor.floor_clear`) score 1 less and rank after the others."""
+def _round_seed(seed: int, round_index: int) -> int:
+    """The sampling seed of extra round ``round_index`` (1, 2, ...) of a call with ``seed``."""
+    return (seed + 1) * 1_000_003 + round_index
+
+
+@dataclass(frozen=True)
+class RefinedCandidates:
+    """Sampled candidates refined (:func:`refine_candidates`): the refinement, the fit that ranks
+    them ``[K]`` (its residual [m²], plus 1 through the floor) and the seconds it took."""
+
+    refined: Refined
+    fit: np.ndarray
+    seconds: float
+
+
+def _merged(rounds: list[tuple[core_types.PoseProposals, RefinedCandidates]]
+            ) -> tuple[core_types.PoseProposals, RefinedCandidates]:
+    """Several sampling rounds' proposals as one list, each round's after the one before (its
+    sampler scores lowered by 10 a round, so that they stay sorted), and their refinements alike."""
+    first = rounds[0][0]
+    out = core_types.PoseProposals(
+        X_WG=np.concatenate([p.X_WG for p, _ in rounds]),
+        scores=np.concatenate([p.scores - 10.0 * i for i, (p, _) in enumerate(rounds)]),
+        stage=first.stage,
+        info=dict(first.info, seconds=sum(p.info.get("seconds", 0.0) for p, _ in rounds)),
+    )
+    rs = [r.refined for _, r in rounds]
+    refined = Refined(*(np.concatenate([getattr(r, f) for r in rs]) for f in ("X_WG", "residual", "patch", "shift", "turn")))
+    return out, RefinedCandidates(refined, np.concatenate([r.fit for _, r in rounds]), sum(r.seconds for _, r in rounds))
+
+
+def refine_candidates(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
+                      patches: DemoPatches | DemoArrangements, grasp_xyz_G: np.ndarray | None = None,
+                      floor_z: float | None = None) -> RefinedCandidates:
+    """``proposals`` refined on the demonstrations' geometry: grasps on ``patches``
+    (:func:`~manip_system.learning.refine.refine_poses`), releases on arrangements
+    (:func:`~manip_system.learning.arrangements.refine_releases`, which needs the grasp cloud
+    ``grasp_xyz_G``). The fit is the residual [m²]; given ``floor_z`` (and ``grasp_xyz_G``), refined
+    poses whose grasp cloud goes through the floor (:func:`~manip_system.core.floor.floor_clear`)
+    fit 1 m² worse than any other."""
     t0 = time.perf_counter()
     if isinstance(patches, DemoArrangements):
         if grasp_xyz_G is None:
@@ -282,26 +348,45 @@ def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarr
         r = refine_releases(proposals.X_WG, scene_xyz_W, np.asarray(grasp_xyz_G, dtype=np.float64), patches)
     else:
         r = refine_poses(proposals.X_WG, scene_xyz_W, patches)
-    info = dict(proposals.info, sampler_scores=proposals.scores.tolist(), refine_shift_m=r.shift.tolist(),
-                refine_turn_rad=r.turn.tolist(), refine_patch=r.patch.tolist())
-    info["refine_seconds"] = time.perf_counter() - t0
     fit = np.asarray(r.residual, dtype=np.float64)
-    if floor_z is not None and grasp_xyz_G is not None:  # through the floor: 1 m² worse than any fit
+    if floor_z is not None and grasp_xyz_G is not None:
         fit = fit + (~floor_clear(r.X_WG, grasp_xyz_G, floor_z)).astype(np.float64)
+    return RefinedCandidates(r, fit, time.perf_counter() - t0)
+
+
+def ranked_proposals(proposals: core_types.PoseProposals, refined: RefinedCandidates, *,
+                     alternate: bool = False, num: int | None = None) -> core_types.PoseProposals:
+    """The ``num`` (default: all) best of ``proposals`` as ``refined``: by fit, ``scores`` then
+    ``-fit``; with ``alternate``, the k-th best fit, then the sampler's k-th, ..., ``scores`` by
+    rank. The sampler's scores move to ``info["sampler_scores"]``, the corrections to
+    ``info["refine_shift_m"]`` / ``["refine_turn_rad"]`` and the fit to ``info["refine_fit"]``."""
+    r, fit = refined.refined, refined.fit
+    K = len(proposals)
+    num = K if num is None else min(int(num), K)
+    info = dict(proposals.info, sampler_scores=proposals.scores.tolist(), refine_shift_m=r.shift.tolist(),
+                refine_turn_rad=r.turn.tolist(), refine_patch=r.patch.tolist(), refine_fit=fit.tolist(),
+                refine_seconds=refined.seconds)
     order = np.argsort(fit, kind="stable")
     if not alternate:
-        refined = core_types.PoseProposals(X_WG=r.X_WG, scores=proposals.scores, stage=proposals.stage, info=info)
-        return refined.take(order, scores=-fit[order])
-    # the k-th best fit, then the sampler's k-th, ...: K of them, scores by rank
-    K = len(proposals)
+        out = core_types.PoseProposals(X_WG=r.X_WG, scores=proposals.scores, stage=proposals.stage, info=info)
+        return out.take(order[:num], scores=-fit[order[:num]])
     rows = [(True, int(j)) for j in order]
-    rows = [row for pair in zip(rows, [(False, i) for i in range(K)]) for row in pair][:K]
+    rows = [row for pair in zip(rows, [(False, i) for i in range(K)]) for row in pair][:num]
     both = core_types.PoseProposals(X_WG=np.concatenate([r.X_WG, proposals.X_WG]),
                                     scores=np.zeros(2 * K), stage=proposals.stage,
                                     info={k: (list(v) + list(v) if isinstance(v, (list, tuple, np.ndarray)) and len(v) == K
                                               else v) for k, v in info.items()})
     both.info["refined"] = [True] * K + [False] * K
-    return both.take([j if refined else K + j for refined, j in rows], scores=-np.arange(K, dtype=np.float64))
+    return both.take([j if refined else K + j for refined, j in rows], scores=-np.arange(num, dtype=np.float64))
+
+
+def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
+                      patches: DemoPatches | DemoArrangements, *, alternate: bool = False,
+                      grasp_xyz_G: np.ndarray | None = None, floor_z: float | None = None) -> core_types.PoseProposals:
+    """``proposals`` refined (:func:`refine_candidates`) and ranked by the fit, best first
+    (:func:`ranked_proposals`)."""
+    return ranked_proposals(proposals, refine_candidates(proposals, scene_xyz_W, patches, grasp_xyz_G, floor_z),
+                            alternate=alternate)
 
 
 def checkpoint_path(task: str, stage: str, checkpoints: str | Path | None = None) -> Path:

@@ -16,7 +16,7 @@ from manip_system.cli import main
 from manip_system.core.types import PointCloud
 from manip_system.learning.checkpoint import load_checkpoint
 from manip_system.learning.dataset import dataset_fingerprint, save_demo, synthetic_demo
-from manip_system.learning.pose_model import PoseModel
+from manip_system.learning.pose_model import PICK_RETRIES, RETRY_FIT, PoseModel
 from manip_system.learning.refine import (
     COARSE_PATCHES,
     DemoPatches,
@@ -207,7 +207,8 @@ def test_training_stores_patches_and_propose_refines(tmp_path: Path, demos) -> N
     ckpt = load_checkpoint(path)
     assert ckpt.patches_fingerprint == dataset_fingerprint(demos) == ckpt.fingerprint
     pm = PoseModel.load(path)
-    assert pm.info["patches"] == 2 and len(pm.patches) == 2
+    assert pm.info["patches"] == 2 and len(pm.patches) == 2 and pm.retries == PICK_RETRIES
+    pm = pm.with_retries(0)  # one sampling round (see the next test for more)
     s = demos[0].pick
     refined = pm.propose(s.scene, s.grasp, num_samples=5, seed=0)
     plain = pm.with_refinement(False).propose(s.scene, s.grasp, num_samples=5, seed=0)
@@ -233,6 +234,43 @@ def test_training_stores_patches_and_propose_refines(tmp_path: Path, demos) -> N
     assert pm.with_refinement(True).refine == "ranked" and pm.with_refinement(False).refine == "off"
     with pytest.raises(ValueError, match="refine must be"):
         pm.with_refinement("sometimes")
+
+
+def test_picks_that_fit_badly_are_sampled_again(world, monkeypatch) -> None:
+    """Round one's candidates lie 20 cm off the demonstrated grasp and fit no patch; round two's lie
+    near it: the call samples a second round, stops there (it fits), and returns the best fits of
+    both; without retries, or with a fit that counts as good, it stays with round one."""
+    scene, X_demo, patches = world
+    seeds = []
+
+    def fake_sample_poses(model, scene_t, grasp_t, k, sampler, kernel, seed, **kw):
+        seeds.append(seed)
+        X = (_perturbed(X_demo @ _pose([0, 0, 0], [0.2, 0.0, 0.0]), k, 1, 0.003, 0.05) if seed == 0
+             else _perturbed(X_demo, k, seed % 1000, 0.003, np.radians(3.0)))
+        return X, np.linspace(1.0, 0.5, k), {"seconds": 0.0}
+
+    monkeypatch.setattr("manip_system.learning.pose_model.sample_poses", fake_sample_poses)
+    model = type("Fake", (), {"dtype": torch.float64, "device": torch.device("cpu")})()
+    pm = PoseModel(model, stage="pick", task="mug_on_hanger", patches=patches)
+    assert pm.retries == PICK_RETRIES
+    cloud, grasp = PointCloud(scene, np.full(scene.shape, 0.5)), PointCloud(np.zeros((5, 3)), np.zeros((5, 3)), "G")
+    one = pm.with_retries(0).propose(cloud, grasp, num_samples=4, seed=0)
+    assert seeds == [0] and one.info["sampling_rounds"] == 1
+    assert -one.scores[0] > RETRY_FIT and _errors(one.X_WG[0], X_demo)[0] > 0.1
+    seeds.clear()
+    two = pm.propose(cloud, grasp, num_samples=4, seed=0)
+    assert len(seeds) == 2 and seeds[0] == 0 and seeds[1] != 0 and two.info["sampling_rounds"] == 2
+    assert -two.scores[0] < RETRY_FIT and np.all(np.diff(two.scores) <= 0) and len(two) == 4
+    dp, da = _errors(two.X_WG[0], X_demo)
+    assert dp < 0.002 and da < 2.0, (dp, da)
+    alt = pm.with_refinement("alternate").propose(cloud, grasp, num_samples=4, seed=0)
+    assert alt.info["refined"] == [True, False, True, False] and np.allclose(alt.X_WG[0], two.X_WG[0])
+    assert _errors(alt.X_WG[1], X_demo)[0] > 0.1  # the sampler's first: round one's
+    monkeypatch.setattr("manip_system.learning.pose_model.RETRY_FIT", 1.0)
+    good = pm.propose(cloud, grasp, num_samples=4, seed=0)
+    assert good.info["sampling_rounds"] == 1 and np.array_equal(good.X_WG, one.X_WG)
+    with pytest.raises(ValueError, match="retries"):
+        pm.with_retries(-1)
 
 
 def test_attach_patches_checks_the_demonstrations(tmp_path: Path, demos) -> None:
