@@ -163,7 +163,9 @@ def run(
 
     Returns:
         ``{"task", "splits": {SPLIT: {"pick": {"top1", "top10_coverage", ...}, "place": {...}}},
-        "propose_seconds", ...}``.
+        "propose_seconds", ...}``; each stage's ``sampling_rounds_per_scene`` (more than 1 where a
+        refined pick fitted badly and was sampled again, :data:`~manip_system.learning.pose_model.RETRY_FIT`)
+        and ``propose_seconds_max``, the slowest call.
     """
     if not stages or set(stages) - set(STAGES):
         raise ValueError(f"stages must be a non-empty subset of {STAGES}, got {stages!r}")
@@ -205,20 +207,23 @@ def _evaluate(
         res = {}
         for stage, model in models.items():
             raw, stacked = _Scores(task, stage), _Scores(task, stage)
+            rounds = []
             for i, demo in enumerate(demos):
                 s = demo.stage(stage)
                 t0 = time.perf_counter()
                 props = model.propose(s.scene, s.grasp, num_candidates, seed + i, floor_z=floor_z)
                 times.append(time.perf_counter() - t0)
+                rounds.append(int(props.info.get("sampling_rounds", 1)))
                 raw.add(demo, props.X_WG)
                 if stack is not None:  # as the task's full stack proposes by default
                     pool = stack.pool(model, s.scene, s.grasp, seed + i)
                     stacked.add(demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
-            res[stage] = {**raw.summary(), "scenes": len(demos)}
+            res[stage] = {**raw.summary(), "scenes": len(demos), "sampling_rounds_per_scene": rounds}
             if stack is not None:
                 res[stage].update({f"stack_{k}": v for k, v in stacked.summary().items()})
         report["splits"][split] = res
     report["propose_seconds"] = float(np.median(times)) if times else float("nan")
+    report["propose_seconds_max"] = float(np.max(times)) if times else float("nan")
     report["num_candidates"] = num_candidates
     if stack is not None:
         report["stack"] = {"proposal_pool": stack.pool_size, "floor_z": stack.floor_z, "pick_refinement": stack.pick_refinement,
@@ -250,11 +255,14 @@ def summary_table(report: dict[str, Any]) -> str:
         head += ["top-1 against the exact releases" + (" (model / stack)" if stack else "")]
     lines = [f"{report.get('task')}: {report.get('scenes_per_split')} held-out scenes a split, "
              f"{report.get('num_candidates')} candidates a call, median propose call "
-             f"{report.get('propose_seconds', float('nan')):.2f} s", "",
+             f"{report.get('propose_seconds', float('nan')):.2f} s"
+             + (f" (slowest {report['propose_seconds_max']:.2f} s)" if "propose_seconds_max" in report else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for split, stages in rows:
         for stage, r in stages.items():
-            cells = [split, stage, str(r.get("scenes", "")), f"{r['top1']:.2f}", f"{r['top10_coverage']:.2f}", err(r)]
+            again = sum(n > 1 for n in r.get("sampling_rounds_per_scene", []))
+            cells = [split, stage, str(r.get("scenes", "")) + (f" ({again} sampled again)" if again else ""),
+                     f"{r['top1']:.2f}", f"{r['top10_coverage']:.2f}", err(r)]
             if stack:
                 cells += [f"{r['stack_top1']:.2f}", f"{r['stack_top10_coverage']:.2f}", err(r, "stack_")] \
                     if "stack_top1" in r else ["-"] * 3

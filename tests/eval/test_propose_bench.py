@@ -40,7 +40,8 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
     assert pick["scenes"] == 1 and pick["top1"] == 1.0 and pick["top1_per_scene"] == [True]
     assert pick["top1_position_error_median_m"] < 0.01 and pick["top1_angle_error_median_deg"] < 5.0
     assert report["checkpoints"]["pick"]["checkpoint"] == str(ckpts / "bottle_on_tray_pick.pt")
-    assert 0.0 < report["propose_seconds"] < 60.0
+    assert 0.0 < report["propose_seconds"] <= report["propose_seconds_max"] < 60.0
+    assert pick["sampling_rounds_per_scene"] == [1]  # its grasps fit: not sampled again
     assert report["machine"]["torch_threads"] == 1
 
 
@@ -136,3 +137,9 @@ def test_bench_cli_stage_and_checkpoints_reach_the_report(tmp_path: Path, monkey
     out = capsys.readouterr().out.splitlines()
     assert out[0] == "bottle_on_tray: 3 held-out scenes a split, 10 candidates a call, median propose call 1.25 s"
     assert "| default | place | 3 | 0.67 | 0.50 | 0.40 cm, 2.5 deg |" in out
+    report["propose_seconds_max"] = 3.5
+    report["splits"]["default"]["place"]["sampling_rounds_per_scene"] = [1, 3, 2]
+    assert main(argv[:-1]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].endswith("median propose call 1.25 s (slowest 3.50 s)")
+    assert "| default | place | 3 (2 sampled again) | 0.67 | 0.50 | 0.40 cm, 2.5 deg |" in out
