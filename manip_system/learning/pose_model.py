@@ -319,13 +319,22 @@ class RefinedCandidates:
 def _merged(rounds: list[tuple[core_types.PoseProposals, RefinedCandidates]]
             ) -> tuple[core_types.PoseProposals, RefinedCandidates]:
     """Several sampling rounds' proposals as one list, each round's after the one before (its
-    sampler scores lowered by 10 a round, so that they stay sorted), and their refinements alike."""
+    sampler scores lowered by 10 a round, so that they stay sorted), and their refinements alike.
+    Per-candidate ``info`` entries are joined the same way (``info["sampling_round"]`` says whose
+    each candidate is); the rest are the first round's, its ``seconds`` the rounds' sum."""
     first = rounds[0][0]
+    K = len(first)
+    info = dict(first.info, seconds=sum(p.info.get("seconds", 0.0) for p, _ in rounds))
+    for key, value in first.info.items():
+        if isinstance(value, (list, tuple, np.ndarray)) and len(value) == K and all(
+                isinstance(p.info.get(key), (list, tuple, np.ndarray)) and len(p.info[key]) == K for p, _ in rounds):
+            info[key] = [v for p, _ in rounds for v in list(p.info[key])]
+    info["sampling_round"] = [i for i, (p, _) in enumerate(rounds) for _ in range(len(p))]
     out = core_types.PoseProposals(
         X_WG=np.concatenate([p.X_WG for p, _ in rounds]),
         scores=np.concatenate([p.scores - 10.0 * i for i, (p, _) in enumerate(rounds)]),
         stage=first.stage,
-        info=dict(first.info, seconds=sum(p.info.get("seconds", 0.0) for p, _ in rounds)),
+        info=info,
     )
     rs = [r.refined for _, r in rounds]
     refined = Refined(*(np.concatenate([getattr(r, f) for r in rs]) for f in ("X_WG", "residual", "patch", "shift", "turn")))

@@ -247,7 +247,7 @@ def test_picks_that_fit_badly_are_sampled_again(world, monkeypatch) -> None:
         seeds.append(seed)
         X = (_perturbed(X_demo @ _pose([0, 0, 0], [0.2, 0.0, 0.0]), k, 1, 0.003, 0.05) if seed == 0
              else _perturbed(X_demo, k, seed % 1000, 0.003, np.radians(3.0)))
-        return X, np.linspace(1.0, 0.5, k), {"seconds": 0.0}
+        return X, np.linspace(1.0, 0.5, k), {"seconds": 0.0, "index": [100 * len(seeds) + i for i in range(k)]}
 
     monkeypatch.setattr("manip_system.learning.pose_model.sample_poses", fake_sample_poses)
     model = type("Fake", (), {"dtype": torch.float64, "device": torch.device("cpu")})()
@@ -263,6 +263,8 @@ def test_picks_that_fit_badly_are_sampled_again(world, monkeypatch) -> None:
     assert -two.scores[0] < RETRY_FIT and np.all(np.diff(two.scores) <= 0) and len(two) == 4
     dp, da = _errors(two.X_WG[0], X_demo)
     assert dp < 0.002 and da < 2.0, (dp, da)
+    # per-candidate entries follow the candidates across rounds: the best fits are round two's
+    assert two.info["sampling_round"][0] == 1 and two.info["index"][0] // 100 == 2
     alt = pm.with_refinement("alternate").propose(cloud, grasp, num_samples=4, seed=0)
     assert alt.info["refined"] == [True, False, True, False] and np.allclose(alt.X_WG[0], two.X_WG[0])
     assert _errors(alt.X_WG[1], X_demo)[0] > 0.1  # the sampler's first: round one's
