@@ -15,11 +15,16 @@ gripper frame G_d. A candidate X_WG is refined against the arrangements:
    object's far end, the way from the rest of it to the part that meets: a bottle's base on a
    tray's plate) is then also slid along that way to put its far end on the current one's
    (:func:`match_far_end`): a side wall slides along itself at no cost, so the registration alone
-   left a bottle 2-3 cm longer than the demonstrated ones that far into the plate. Any other
+   left a bottle 2-3 cm longer than the demonstrated ones that far into the plate. A round object
+   met end-on is first turned to put the demonstration's fitted axis on the current one's
+   (:func:`cylinder_axis`, :func:`align_axis`): a demonstrated bottle registered onto a wider one
+   tilted up to 15 degrees off its axis. Any other
    registration is finished on the demonstration's *local* held part alone, its points within
    ``local_radius`` of the fixture (:func:`register_local`): a mug's body of another size turns
    the whole-object fit a few degrees about the handle that hangs it;
-2. the arrangement is put where the candidate puts the held object (``A = X_WG · T_d``) and its
+2. the arrangement is put where the candidate puts the held object (``A = X_WG · T_d``), an
+   end-on one slid along the object's axis to where its fixture fits best (:func:`slide_end_on`:
+   on raised trays the sampled releases stood the bottle up to 7 cm through the plate), and its
    fixture points are aligned to the scene by trimmed ICP (coarse, then fine), which moves the
    whole arrangement, object and all, onto the fixture that is really there; then a few fine
    steps on the local fixture part alone, its points within ``local_radius`` of the contact part
