@@ -81,7 +81,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 _REFINE_HELP = ("pick proposals refined on the demonstrations' scene patches (pick checkpoints holding them): "
                 "ranked by fit ('ranked', what the bare flag means), alternately with the sampler's own "
                 "('alternate'), or the sampler's alone ('off'); without the flag, the task's default "
-                "(mug_on_hanger: alternate, bottle_on_tray: off)")
+                "(mug_on_hanger: alternate, bottle_on_tray: alternate)")
 
 
 _REFINE_PLACES_HELP = ("place proposals refined on the demonstrations' arrangements of held object and fixture "

@@ -512,11 +512,12 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-#: The pick refinement each task's full stack uses unless told otherwise. The mug alternates refined
-#: and sampled grasps: over its five splits it placed 235 of 250 that way against 232 with the
-#: sampled ones alone (44 against 42 of 50 on all combined; the README's "Measured"); the bottle's
-#: all combined placed 44 of 50 either way, failing in the same six episodes.
-DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}
+#: The pick refinement each task's full stack uses unless told otherwise: both alternate refined
+#: and sampled grasps. The mug's five splits placed 235 of 250 that way against 232 with the
+#: sampled ones alone (44 against 42 of 50 on all combined; the README's "Measured"); the bottle's,
+#: once a refined grasp that fits badly was sampled again (c783001), 239 against 237, all combined
+#: 46 against 44: two episodes that had no grasp to plan placed (docs/measured.md).
+DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "alternate"}
 
 
 #: The place refinement each task's full stack uses unless told otherwise: none. The place
