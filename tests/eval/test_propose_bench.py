@@ -82,7 +82,7 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     assert place["stack_top1_position_error_median_m"] < stack_m
     config = report["stack"]["config"]
     assert report["stack"]["proposal_pool"] == 30 and report["stack"]["floor_z"] == 0.0
-    assert report["stack"]["pick_refinement"] == {"mug_on_hanger": "alternate", "bottle_on_tray": "off"}[task]
+    assert report["stack"]["pick_refinement"] == {"mug_on_hanger": "alternate", "bottle_on_tray": "alternate"}[task]
     assert report["stack"]["place_refinement"] == "off"
     assert config["place_seat"] is (task == "bottle_on_tray") and config["place_thread_hole"] is (task != "bottle_on_tray")
     assert config["place_propose_floor"] is False and report["floor_z"] is None
