@@ -21,7 +21,7 @@ particles (:data:`RETRY_FIT`, :data:`PICK_RETRIES`).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +36,13 @@ from manip_system.learning.dataset import STAGES
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
 from manip_system.learning.refine import DemoPatches, Refined, refine_poses
-from manip_system.learning.sampler import FAST, SamplerConfig, ScoreFunction, sample_poses
+from manip_system.learning.sampler import (
+    FAST,
+    SamplerConfig,
+    ScoreFunction,
+    encode_clouds,
+    sample_poses,
+)
 from manip_system.learning.templates import DemoTemplates
 from manip_system.learning.train import config_from_dict, load_patches, score_model_from_checkpoint
 
@@ -269,6 +275,9 @@ class PoseModel:
         dtype, device = self.model.dtype, self.model.device
         scene_t = PointCloud.from_numpy(scene, dtype=dtype, device=device)
         grasp_t = PointCloud.from_numpy(grasp, dtype=dtype, device=device)
+        t0 = time.perf_counter()
+        encoded = encode_clouds(self.model, scene_t, grasp_t)  # one encoding for every round
+        encode_seconds = time.perf_counter() - t0
 
         def sampled(round_seed: int) -> core_types.PoseProposals:
             X, scores, info = sample_poses(
@@ -282,6 +291,7 @@ class PoseModel:
                 templates=self.templates,
                 floor_z=floor_z,
                 turn_over=self.stage == "place",
+                encoded=encoded,
             )
             info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
             if floor_z is not None:
@@ -289,6 +299,7 @@ class PoseModel:
             return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
 
         out = sampled(int(seed))
+        out.info.update(encode_seconds=encode_seconds, seconds=out.info.get("seconds", 0.0) + encode_seconds)
         if self.patches is None or self.refine == "off":
             return out
         rounds = [(out, refine_candidates(out, scene.xyz, self.patches, grasp.xyz, floor_z))]
@@ -337,7 +348,7 @@ def _merged(rounds: list[tuple[core_types.PoseProposals, RefinedCandidates]]
         info=info,
     )
     rs = [r.refined for _, r in rounds]
-    refined = Refined(*(np.concatenate([getattr(r, f) for r in rs]) for f in ("X_WG", "residual", "patch", "shift", "turn")))
+    refined = Refined(**{f.name: np.concatenate([getattr(r, f.name) for r in rs]) for f in fields(Refined)})
     return out, RefinedCandidates(refined, np.concatenate([r.fit for _, r in rounds]), sum(r.seconds for _, r in rounds))
 
 

@@ -606,6 +606,14 @@ def rank_samples(
     return idx, scores, info
 
 
+def encode_clouds(model: ScoreFunction, scene: PointCloud, grasp: PointCloud) -> tuple[object, object]:
+    """The model's ``(scene, grasp)`` encodings of the two clouds, which every step of
+    :func:`sample_poses` reuses."""
+    with torch.no_grad():
+        return (model.encode_scene(scene.to(model.device, model.dtype)),
+                model.encode_grasp(grasp.to(model.device, model.dtype)))
+
+
 def sample_poses(
     model: ScoreFunction,
     scene: PointCloud,
@@ -619,6 +627,7 @@ def sample_poses(
     templates: DemoTemplates | None = None,
     floor_z: float | None = None,
     turn_over: bool = True,
+    encoded: tuple[object, object] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Encode once, sample ``max(k, num_particles)`` poses, rank, and return the best ``k``.
 
@@ -638,6 +647,8 @@ def sample_poses(
             after all others.
         turn_over: whether particles through the floor are turned over while sampled (the
             :class:`~manip_system.learning.pose_model.PoseModel` does it for releases only).
+        encoded: ``(scene, grasp)`` encodings of these clouds (:func:`encode_clouds`), to share
+            between calls on the same clouds; None: encoded here.
 
     Returns:
         ``(X_WG [k, 4, 4] float64 numpy, scores [k] best first, info)`` with timings.
@@ -645,9 +656,7 @@ def sample_poses(
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(int(seed))
     P = max(int(k), config.num_particles)
-    with torch.no_grad():
-        enc = model.encode_scene(scene.to(model.device, model.dtype))
-        genc = model.encode_grasp(grasp.to(model.device, model.dtype))
+    enc, genc = encode_clouds(model, scene, grasp) if encoded is None else encoded
     t1 = time.perf_counter()
     X0 = initial_poses(scene.xyz, P, config.init_margin, gen)
     X, s_w, s_v = langevin(

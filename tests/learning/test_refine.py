@@ -250,7 +250,8 @@ def test_picks_that_fit_badly_are_sampled_again(world, monkeypatch) -> None:
         return X, np.linspace(1.0, 0.5, k), {"seconds": 0.0, "index": [100 * len(seeds) + i for i in range(k)]}
 
     monkeypatch.setattr("manip_system.learning.pose_model.sample_poses", fake_sample_poses)
-    model = type("Fake", (), {"dtype": torch.float64, "device": torch.device("cpu")})()
+    model = type("Fake", (), {"dtype": torch.float64, "device": torch.device("cpu"),
+                              "encode_scene": lambda self, c: None, "encode_grasp": lambda self, c: None})()
     pm = PoseModel(model, stage="pick", task="mug_on_hanger", patches=patches)
     assert pm.retries == PICK_RETRIES
     cloud, grasp = PointCloud(scene, np.full(scene.shape, 0.5)), PointCloud(np.zeros((5, 3)), np.zeros((5, 3)), "G")
