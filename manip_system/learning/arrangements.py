@@ -21,7 +21,11 @@ gripper frame G_d. A candidate X_WG is refined against the arrangements:
    tilted up to 15 degrees off its axis. Any other
    registration is finished on the demonstration's *local* held part alone, its points within
    ``local_radius`` of the fixture (:func:`register_local`): a mug's body of another size turns
-   the whole-object fit a few degrees about the handle that hangs it;
+   the whole-object fit a few degrees about the handle that hangs it. A round one is then turned
+   so that the demonstration's fitted body axis and handle direction land on the current ones
+   (:mod:`~manip_system.learning.round_body`): on 12 held-out all-combined mugs and the ten
+   demonstrations, this took the handle hole's axis from a median 4.1 (90th percentile 13.5)
+   degrees off to 0.7 (1.5);
 2. the arrangement is put where the candidate puts the held object (``A = X_WG · T_d``), an
    end-on one slid along the object's axis to where its fixture fits best (:func:`slide_end_on`:
    on raised trays the sampled releases stood the bottle up to 7 cm through the plate), and its
@@ -58,7 +62,6 @@ from functools import cached_property
 
 import numpy as np
 import torch
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from manip_system.core.config import require_positive
@@ -70,6 +73,13 @@ from manip_system.learning.refine import (
     pose_distance,
     to_G,
     voxel_thin,
+)
+from manip_system.learning.round_body import (
+    RoundBody,
+    fit_cylinder,
+    radial,
+    round_body,
+    turned_onto,
 )
 
 _KEYS = ("held", "held_offsets", "fixture", "fixture_offsets", "config")
@@ -290,6 +300,13 @@ class DemoArrangements:
         way of :attr:`far_ends`) where it meets the fixture end-on and is round, else None."""
         return [None if u is None else cylinder_axis(self.held_points(d), u)
                 for d, u in enumerate(self.far_ends)]
+
+    @cached_property
+    def bodies(self) -> list[RoundBody | None]:
+        """Per demonstration, its held object's round body in G_d (:func:`~.round_body.round_body`:
+        axis and, where one stands out, a handle's direction) where it does not meet the fixture
+        end-on (:attr:`far_ends`) and is round, else None."""
+        return [round_body(self.held_points(d)) if u is None else None for d, u in enumerate(self.far_ends)]
 
     def state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for a checkpoint (see :meth:`from_state`)."""
@@ -538,25 +555,10 @@ def cylinder_axis(xyz: np.ndarray, u: np.ndarray) -> np.ndarray | None:
     part = xyz[t >= hi - AXIS_PART * (hi - lo)]
     if len(part) < 30:
         return None
-    e1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(u, e1)
-    c0 = part.mean(axis=0)
-
-    def axis_of(x: np.ndarray) -> np.ndarray:
-        a = u + x[0] * e1 + x[1] * e2
-        return a / np.linalg.norm(a)
-
-    def off_surface(x: np.ndarray) -> np.ndarray:  # x: axis tilt (2), axis offset (2), radius
-        a, d = axis_of(x), part - (c0 + x[2] * e1 + x[3] * e2)
-        return np.linalg.norm(d - (d @ a)[:, None] * a, axis=1) - x[4]
-
-    radial = (part - c0) - ((part - c0) @ u)[:, None] * u
-    fit = least_squares(off_surface, np.array([0.0, 0.0, 0.0, 0.0, np.linalg.norm(radial, axis=1).mean()]),
-                        loss="soft_l1", f_scale=0.002)
-    if not fit.success or np.sqrt(np.mean(fit.fun ** 2)) > AXIS_RMS:
+    a, c, r, ok = fit_cylinder(part, u)
+    if not ok or np.sqrt(np.mean((np.linalg.norm(radial(part, a, c), axis=1) - r) ** 2)) > AXIS_RMS:
         return None
-    return axis_of(fit.x)
+    return a
 
 
 def align_axis(T: np.ndarray, held_d: np.ndarray, a_d: np.ndarray, a_now: np.ndarray) -> np.ndarray:
@@ -634,8 +636,10 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
         T, r = register_held(held_d, held_now, cfg, arrangements.contact_weights[d], tree=held_tree)
         if not np.isfinite(r):
             return T, r
-        if u is None:  # finished on the local part
-            return register_local(T, held_d, arrangements.local_parts[d][0], held_now, held_tree, cfg), r
+        if u is None:  # finished on the local part, then turned onto the current round body
+            T = register_local(T, held_d, arrangements.local_parts[d][0], held_now, held_tree, cfg)
+            body_d = arrangements.bodies[d]
+            return (T if body_d is None or body_now is None else turned_onto(T, body_d, body_now)), r
         # end-on: a round object's axes aligned (the registration tilts one of another size), then
         # the far ends matched
         a_now = None if a_d is None else cylinder_axis(held_now, T[:3, :3] @ a_d)
@@ -643,7 +647,8 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
             T = align_axis(T, held_d, a_d, a_now)
         return match_far_end(T, held_d, held_now, u), r
 
-    _ = arrangements.axes, arrangements.far_ends  # cached before the threads share them
+    _ = arrangements.axes, arrangements.far_ends, arrangements.bodies  # cached before the threads share them
+    body_now = round_body(held_now) if any(b is not None for b in arrangements.bodies) else None
     regs = _map(register, range(len(arrangements)))
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
     if not demos:
