@@ -41,7 +41,12 @@ gripper frame G_d. A candidate X_WG is refined against the arrangements:
    ``agree_shift`` / ``agree_turn``) are averaged: each registration is a few degrees off alone.
    So are, last, the refined candidates that agree with one another: each is another estimate of
    the same release, from another start (on 40 held-out all-combined mug scenes, 0.70 top-1 within
-   1 cm and 5 degrees without, 0.775 with).
+   1 cm and 5 degrees without, 0.775 with);
+4. a round held body whose demonstrations hung it on a thin round fixture (a mug's handle on a
+   peg) is threaded on the scene's peg (:mod:`~manip_system.learning.peg`): turned onto the peg
+   fitted there and slid along it to the demonstrated clearance from its root. With the bodies'
+   handles aligned in step 1, this took the shipped mug's all-combined top-1 on those 40 scenes
+   from 0.775 to 0.90 (0.80 with the handles alone), the default split's staying 1.00.
 
 The fit's residual (the whole fixture's mean squared distance to the scene, each point capped at
 ``trim``, plus the whole registration's, both before the local steps) ranks the candidates. A
@@ -65,6 +70,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from manip_system.core.config import require_positive
+from manip_system.learning.peg import Line, root_clearance, thin_axis, threaded
 from manip_system.learning.refine import (
     Refined,
     config_from_state,
@@ -307,6 +313,23 @@ class DemoArrangements:
         axis and, where one stands out, a handle's direction) where it does not meet the fixture
         end-on (:attr:`far_ends`) and is round, else None."""
         return [round_body(self.held_points(d)) if u is None else None for d, u in enumerate(self.far_ends)]
+
+    @cached_property
+    def pegs(self) -> list[Line | None]:
+        """Per demonstration with a round held body (:attr:`bodies`), the thin round fixture part it
+        hangs on, in G_d (:func:`~.peg.thin_axis` of its local fixture part, :attr:`local_parts`:
+        a hanger's peg through the handle), else None."""
+        return [None if b is None else thin_axis(self.fixture_points(d)[self.local_parts[d][1]])
+                for d, b in enumerate(self.bodies)]
+
+    @cached_property
+    def peg_clearance(self) -> float | None:
+        """The median over the demonstrations with a peg (:attr:`pegs`) of how far its root lay
+        beyond the held body's surface (:func:`~.peg.root_clearance`) [m], or None."""
+        found = [root_clearance(self.fixture_points(d), peg, self.bodies[d].centre, self.bodies[d].radius)
+                 for d, peg in enumerate(self.pegs) if peg is not None]
+        values = [f[0] for f in found if f is not None]
+        return float(np.median(values)) if values else None
 
     def state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for a checkpoint (see :meth:`from_state`)."""
@@ -647,7 +670,7 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
             T = align_axis(T, held_d, a_d, a_now)
         return match_far_end(T, held_d, held_now, u), r
 
-    _ = arrangements.axes, arrangements.far_ends, arrangements.bodies  # cached before the threads share them
+    _ = arrangements.axes, arrangements.far_ends, arrangements.bodies, arrangements.peg_clearance  # cached before the threads share them
     body_now = round_body(held_now) if any(b is not None for b in arrangements.bodies) else None
     regs = _map(register, range(len(arrangements)))
     demos = [d for d, (_, r) in enumerate(regs) if np.isfinite(r)]
@@ -696,6 +719,12 @@ def refine_releases(X_WG: np.ndarray, scene_xyz_W: np.ndarray, grasp_xyz_G: np.n
     alone = X.copy()
     for k in refined:
         X[k] = consensus_pose(alone[k], [alone[j] for j in refined if j != k], cfg.agree_shift, cfg.agree_turn)
+    # a round body hung on a peg: threaded on the scene's peg, as far from its root as demonstrated
+    clearance = arrangements.peg_clearance
+    for k in refined:
+        d = int(best_demo[k])
+        if body_now is not None and clearance is not None and arrangements.pegs[d] is not None:
+            X[k] = threaded(X[k], regs[d][0], arrangements.pegs[d], body_now, scene, clearance)
         shift[k], turn[k] = pose_distance(X0[k], X[k])
     return Refined(X, residual, best_demo, shift, turn)
 
