@@ -49,11 +49,11 @@ def test_bench_runs_given_checkpoints_on_one_stage(tmp_path: Path) -> None:
     # place: the model's best bottle release, refined on the demonstrations' arrangements, is 0.5
     # degrees off (3.9 as sampled); the stack's, from the unrefined pool seated on the tray's floor, 0.9
     ("bottle_on_tray", True, 0.47, 1.5, 0.005),
-    # the model's best mug release, refined, 1.2 degrees off the nearest release that hangs (0.3
-    # before it was averaged with the candidates that agree with it) and a hit against the exact
-    # ones too (as sampled it missed by 1.0 cm and 5.7 degrees); the stack's, from the unrefined
-    # pool threaded on the peg, a hit as well
-    ("mug_on_hanger", True, 1.24, 4.0, 0.008),
+    # the model's best mug release, refined and threaded on the peg, 0.6 degrees off the nearest
+    # release that hangs (1.2 before its handle and the peg were fitted) and a hit against the
+    # exact ones too (as sampled it missed by 1.0 cm and 5.7 degrees); the stack's, from the
+    # unrefined pool threaded on the peg, a hit as well
+    ("mug_on_hanger", True, 0.59, 4.0, 0.008),
 ])
 def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, task: str, raw_ok: bool,
                                                                 raw_deg: float, stack_deg: float,
