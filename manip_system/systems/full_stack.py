@@ -526,7 +526,9 @@ DEFAULT_REFINE_PICKS = {"mug_on_hanger": "alternate", "bottle_on_tray": "alterna
 #: releases and threads mug releases on the peg itself: with refined ones the mug's all combined
 #: placed 42 of 50 (`--refine-places`, at 8a0ed2f) and the bottle's 41 of 50, against 44 and 44 of 50
 #: unrefined on another machine; with the bottle's far end matched (f350d2f), its five splits placed
-#: 236 of 250 refined against 237 unrefined, all combined 42 against 44 (docs/measured.md).
+#: 236 of 250 refined against 237 unrefined, all combined 42 against 44 (docs/measured.md); with
+#: the mug's handle and peg fitted (0d1caf3), the mug's all combined placed 43 of 50 refined against
+#: 45 unrefined, the supervisor threading the refined releases again.
 DEFAULT_REFINE_PLACES = {"mug_on_hanger": "off", "bottle_on_tray": "off"}
 
 
