@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _poses import move as _move
+from _poses import pose as _pose
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from manip_system.core.types import PointCloud
 from manip_system.learning.arrangements import (
@@ -25,17 +26,6 @@ from manip_system.learning.arrangements import (
     register_held,
     register_local,
 )
-
-
-def _pose(rotvec, p) -> np.ndarray:
-    X = np.eye(4)
-    X[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    X[:3, 3] = p
-    return X
-
-
-def _move(X: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    return xyz @ X[:3, :3].T + X[:3, 3]
 
 
 def _held_object(rng: np.random.Generator) -> np.ndarray:

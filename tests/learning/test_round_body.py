@@ -5,20 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from _poses import move as _move
+from _poses import pose as _pose
 from scipy.spatial.transform import Rotation
 
 from manip_system.learning.round_body import round_body, turned_onto
-
-
-def _pose(rotvec, p) -> np.ndarray:
-    X = np.eye(4)
-    X[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    X[:3, 3] = p
-    return X
-
-
-def _move(X: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    return xyz @ X[:3, :3].T + X[:3, 3]
 
 
 def _angle(u: np.ndarray, v: np.ndarray) -> float:
