@@ -70,6 +70,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from manip_system.core.config import require_positive
+from manip_system.core.rotations import rotated_about_point, rotation_onto
 from manip_system.learning.peg import Line, root_clearance, thin_axis, threaded
 from manip_system.learning.refine import (
     Refined,
@@ -589,16 +590,9 @@ def align_axis(T: np.ndarray, held_d: np.ndarray, a_d: np.ndarray, a_now: np.nda
     least rotation that takes the demonstration's axis ``a_d`` (in G_d) onto the current ``a_now``
     (in G): the turn about the axis and the offset stay the registration's."""
     a = T[:3, :3] @ a_d
-    v, c = np.cross(a, a_now), float(np.clip(a @ a_now, -1.0, 1.0))
-    if np.linalg.norm(v) < 1e-12:
+    if np.linalg.norm(np.cross(a, a_now)) < 1e-12:
         return T
-    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    R = np.eye(3) + K + K @ K / (1.0 + c)  # Rodrigues: a onto a_now
-    p = (held_d @ T[:3, :3].T + T[:3, 3]).mean(axis=0)
-    out = np.eye(4)
-    out[:3, :3] = R @ T[:3, :3]
-    out[:3, 3] = R @ (T[:3, 3] - p) + p
-    return out
+    return rotated_about_point(T, rotation_onto(a, a_now), (held_d @ T[:3, :3].T + T[:3, 3]).mean(axis=0))
 
 
 def slide_end_on(A: np.ndarray, fixture: np.ndarray, u_d: np.ndarray, tree: cKDTree,

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from manip_system.core.rotations import rotated_about_point, rotation_onto
 from manip_system.learning.round_body import RoundBody, fit_cylinder, radial
 
 #: A thin fixture part is round where its points lie within this of the fitted cylinder (root
@@ -101,15 +102,6 @@ def root_clearance(xyz: np.ndarray, peg: Line, body_centre: np.ndarray, body_rad
     return abs(ends[way]) - body_radius, way
 
 
-def _rotation_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``[3, 3]``: the least rotation taking the unit ``a`` onto the unit ``b``."""
-    v, c = np.cross(a, b), float(np.clip(a @ b, -1.0, 1.0))
-    if np.linalg.norm(v) < 1e-12:
-        return np.eye(3)
-    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + K + K @ K / (1.0 + c)
-
-
 def turned_onto_peg(X_WG: np.ndarray, peg_W: Line, scene_xyz_W: np.ndarray) -> tuple[np.ndarray, Line]:
     """A release ``X_WG`` [4, 4] turned, about ``peg_W.point``, so that the peg where it puts the
     demonstrated one (``peg_W``, in W) lies along the thin cylinder fitted to the scene points
@@ -121,11 +113,7 @@ def turned_onto_peg(X_WG: np.ndarray, peg_W: Line, scene_xyz_W: np.ndarray) -> t
     fit = thin_axis(scene_xyz_W[near], start=peg_W.direction)
     if fit is None:
         return X_WG, peg_W
-    R = _rotation_onto(peg_W.direction, fit.direction)
-    out = np.array(X_WG, dtype=np.float64)
-    out[:3, :3] = R @ X_WG[:3, :3]
-    out[:3, 3] = R @ (X_WG[:3, 3] - peg_W.point) + peg_W.point
-    return out, fit
+    return rotated_about_point(X_WG, rotation_onto(peg_W.direction, fit.direction), peg_W.point), fit
 
 
 def threaded(X_WG: np.ndarray, T_d: np.ndarray, peg_d: Line, body_now: RoundBody, scene_xyz_W: np.ndarray,

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from manip_system.core.rotations import rotated_about_point, rotation_about, rotation_onto
+
 #: Points within this of a fitted cylinder are the body's, and the fit is redone on them [m].
 BODY_BAND = 0.004
 #: A fit holds where at least this fraction of the points are the body's, lying within
@@ -137,20 +139,6 @@ def round_body(xyz: np.ndarray) -> RoundBody | None:
     return RoundBody(axis=a, centre=c, radius=r, side=side)
 
 
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """``[3, 3]`` rotation by ``angle`` [rad] about the unit ``axis`` (Rodrigues)."""
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
-
-
-def _turned(T: np.ndarray, R: np.ndarray, pivot: np.ndarray) -> np.ndarray:
-    """``T`` [4, 4] followed by the rotation ``R`` [3, 3] about the point ``pivot``."""
-    out = np.eye(4)
-    out[:3, :3] = R @ T[:3, :3]
-    out[:3, 3] = R @ (T[:3, 3] - pivot) + pivot
-    return out
-
-
 def turned_onto(T: np.ndarray, body_d: RoundBody, body_now: RoundBody) -> np.ndarray:
     """A registration ``T`` [4, 4] (a demonstration's frame G_d to G) of a round body ``body_d``
     (fitted in G_d) onto ``body_now`` (in G), turned so that the axes are parallel (the least turn
@@ -160,11 +148,7 @@ def turned_onto(T: np.ndarray, body_d: RoundBody, body_now: RoundBody) -> np.nda
     stays where its fit to the current one put it."""
     a = T[:3, :3] @ body_d.axis
     a_now = body_now.axis if float(a @ body_now.axis) >= 0.0 else -body_now.axis
-    v = np.cross(a, a_now)
-    out = np.array(T, dtype=np.float64)
-    if np.linalg.norm(v) > 1e-12:
-        angle = float(np.arctan2(np.linalg.norm(v), a @ a_now))
-        out = _turned(out, _rotation(v / np.linalg.norm(v), angle), T[:3, :3] @ body_d.centre + T[:3, 3])
+    out = rotated_about_point(T, rotation_onto(a, a_now), T[:3, :3] @ body_d.centre + T[:3, 3])
     if body_d.side is None or body_now.side is None:
         return out
     s = out[:3, :3] @ body_d.side
@@ -172,4 +156,4 @@ def turned_onto(T: np.ndarray, body_d: RoundBody, body_now: RoundBody) -> np.nda
     if np.linalg.norm(s) < 1e-9:
         return out
     angle = float(np.arctan2(np.cross(s, body_now.side) @ a_now, s @ body_now.side))
-    return _turned(out, _rotation(a_now, angle), body_now.centre)
+    return rotated_about_point(out, rotation_about(a_now, angle), body_now.centre)

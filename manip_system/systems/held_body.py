@@ -27,13 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manip_system.systems.release_turns import (
-    Axis,
-    line_near,
-    refine_axis,
-    rotated_about_point,
-    rotation_about,
-)
+from manip_system.core.rotations import rotated_about_point, rotation_about
+from manip_system.systems.release_turns import Axis, line_near, refine_axis
 
 #: The held mug's body is fitted to the grasp cloud this far beyond the finger pads along +z_G [m]
 #: (nearer, the fingers' own points).

@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from manip_system.systems.release_turns import rotated_about_point, rotation_about
+from manip_system.core.rotations import rotated_about_point, rotation_about
 
 
 @dataclass(frozen=True)

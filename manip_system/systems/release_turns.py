@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from manip_system.core.rotations import rotated_about_point, rotation_about
+
 
 @dataclass(frozen=True)
 class Axis:
@@ -149,21 +151,6 @@ def _principal_line(pts: np.ndarray, min_elongation: float):
     if var[-1] < min_elongation * max(var[-2], 1e-12):
         return None
     return centre, vec[:, -1] / np.linalg.norm(vec[:, -1]), vec
-
-
-def rotation_about(direction: np.ndarray, angle: float) -> np.ndarray:
-    """``[3, 3]`` rotation by ``angle`` [rad] about the unit ``direction`` (Rodrigues)."""
-    u = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
-    K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
-
-
-def rotated_about_point(X_WG: np.ndarray, R: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """``[4, 4]``: the pose ``X_WG`` rotated by ``R [3, 3]`` (in W) about ``point [3]``."""
-    out = np.array(X_WG, dtype=np.float64)
-    out[:3, :3] = R @ out[:3, :3]
-    out[:3, 3] = R @ (out[:3, 3] - point) + point
-    return out
 
 
 def turned(X_WG: np.ndarray, axis: Axis, angles_deg: tuple[float, ...]) -> np.ndarray:

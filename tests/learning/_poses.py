@@ -1,5 +1,5 @@
-"""Rigid poses for the learning tests: 4x4 matrices from a rotation vector and a position, and
-points moved by them."""
+"""Rigid poses for the learning tests: 4x4 matrices from a rotation vector and a position,
+points moved by them, and the angle between two lines."""
 
 from __future__ import annotations
 
@@ -18,3 +18,8 @@ def pose(rotvec, p) -> np.ndarray:
 def move(X: np.ndarray, xyz: np.ndarray) -> np.ndarray:
     """``xyz [N, 3]`` moved by the pose ``X``."""
     return xyz @ X[:3, :3].T + X[:3, 3]
+
+
+def line_angle(u: np.ndarray, v: np.ndarray) -> float:
+    """Degrees between the lines along ``u`` and ``v`` (either way)."""
+    return float(np.degrees(np.arccos(min(1.0, abs(float(u @ v)) / np.linalg.norm(u) / np.linalg.norm(v)))))

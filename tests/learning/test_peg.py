@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from _poses import line_angle as _angle
 from scipy.spatial.transform import Rotation
 
 from manip_system.learning.peg import Line, moved, root_clearance, thin_axis, threaded
 from manip_system.learning.round_body import RoundBody
-
-
-def _angle(u: np.ndarray, v: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(min(1.0, abs(float(u @ v))))))
 
 
 def _hanger(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

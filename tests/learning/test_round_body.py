@@ -5,16 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from _poses import line_angle as _angle
 from _poses import move as _move
 from _poses import pose as _pose
 from scipy.spatial.transform import Rotation
 
 from manip_system.learning.round_body import round_body, turned_onto
-
-
-def _angle(u: np.ndarray, v: np.ndarray) -> float:
-    """Degrees between two lines (either way)."""
-    return float(np.degrees(np.arccos(min(1.0, abs(float(u @ v)) / np.linalg.norm(u) / np.linalg.norm(v)))))
 
 
 def _mug(rng: np.random.Generator, radius: float = 0.04, height: float = 0.09) -> np.ndarray:

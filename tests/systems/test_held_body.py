@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from _stubs import idle_mug_stack
 
+from manip_system.core.rotations import rotation_about
 from manip_system.core.types import PointCloud, PoseProposals
 from manip_system.planning.plans import Plan, Rejection
 from manip_system.sim.objects import Mug
@@ -28,7 +29,7 @@ from manip_system.systems.held_body import (
     threaded,
 )
 from manip_system.systems.release_seat import beyond_fingers
-from manip_system.systems.release_turns import Axis, rotation_about
+from manip_system.systems.release_turns import Axis
 from manip_system.systems.supervisor import SupervisorState
 
 RNG = np.random.default_rng(5)

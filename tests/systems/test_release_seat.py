@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from manip_system.core.rotations import rotation_about
 from manip_system.core.types import PoseProposals
 from manip_system.systems import SupervisorConfig, candidate_pool
 from manip_system.systems.full_stack import default_supervisor_config
@@ -18,7 +19,6 @@ from manip_system.systems.release_seat import (
     support_under,
     turned_over,
 )
-from manip_system.systems.release_turns import rotation_about
 from manip_system.systems.supervisor import Supervisor
 
 RNG = np.random.default_rng(0)
