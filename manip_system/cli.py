@@ -60,13 +60,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
             kwargs["threads"] = args.threads
         if args.as_stack:
             kwargs["as_stack"] = True
+        if args.floor and args.no_support:
+            raise CliError("--floor and --no-support exclude each other: a told floor is not looked for")
         if args.floor:
             kwargs["floor"] = True
+        if args.no_support:
+            kwargs["support"] = False
     elif (args.task or args.split or args.stage or args.scenes != 50 or args.checkpoints or args.threads
-          or args.as_stack or args.floor):
+          or args.as_stack or args.floor or args.no_support):
         raise CliError(
-            "--task, --split, --stage, --scenes, --checkpoints, --threads, --as-stack and --floor apply to "
-            "`bench propose` only"
+            "--task, --split, --stage, --scenes, --checkpoints, --threads, --as-stack, --floor and --no-support "
+            "apply to `bench propose` only"
         )
     result = _load(BENCHMARKS[args.name][0])(**kwargs)
     if args.name == "propose" and not args.json:
@@ -318,7 +322,11 @@ def build_parser() -> argparse.ArgumentParser:
                             "the table, from above first: stack_top1)")
     bench.add_argument("--floor", action="store_true",
                        help="propose: tell the models the table top's height (candidates through the table "
-                            "turned over and ranked last); by default they are scored alone, blind to it")
+                            "turned over and ranked last); by default each finds the plane the scene stands "
+                            "on in the scene cloud itself")
+    bench.add_argument("--no-support", action="store_true",
+                       help="propose: do not let the models look for the table in the scene cloud (the models "
+                            "alone, blind to it)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -11,10 +11,14 @@ it within the limits at which released mugs were seen to hang (``report["mug_rel
 :func:`~manip_system.eval.targets.mug_place_error`); ``top1_exact_release`` is its top-1 against the
 four exact threaded releases alone.
 
-The models are scored alone, equivariant and blind to the table, which the scene cloud is cropped
-above. With ``floor`` (``--floor``) they are told the table top's height (``propose(...,
+The models are scored as ``propose(scene, grasp, ...)`` runs by default: told nothing of the
+table, which the scene cloud is cropped above, each finds the plane the scene stands on in the
+scene cloud itself (:mod:`manip_system.learning.support`) and rules out candidates through it
+(each stage's ``support_found`` is the fraction of scenes where it found one). With ``support``
+False (``--no-support``) they propose without it, equivariant and blind to the table. With
+``floor`` (``--floor``) they are told the table top's height instead (``propose(...,
 floor_z=...)``): candidates through the table are turned over while sampled (place models) and
-ranked last (:mod:`manip_system.core.floor`); ``report["floor_z"]`` says which.
+ranked last (:mod:`manip_system.core.floor`); ``report["floor"]`` says which of the three ran.
 
 With ``as_stack``, each stage is also scored as the full stack would use it
 (:mod:`manip_system.systems.candidate_pool` with :func:`~manip_system.systems.full_stack.default_supervisor_config`):
@@ -137,6 +141,7 @@ def run(
     threads: int | None = None,
     as_stack: bool = False,
     floor: bool = False,
+    support: bool = True,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Evaluate the pick and place models of ``task`` on held-out scenes of each split.
@@ -158,7 +163,9 @@ def run(
             (``stack_top1``, ``stack_top10_coverage``, ...; see the module's docstring).
         floor: tell the models the table top's height (``propose(..., floor_z=...)``: candidates
             through the table turned over and ranked last, :mod:`manip_system.core.floor`); False
-            (the default): the models alone, blind to the table. ``report["floor_z"]`` records which.
+            (the default): not told. ``report["floor_z"]`` records which.
+        support: when not told the floor, let the models find it in the scene cloud (the
+            default, as ``propose`` does); False: the models alone, blind to the table.
         progress: show progress bars while scenes are collected.
 
     Returns:
@@ -176,7 +183,7 @@ def run(
         torch.set_num_threads(threads)
     try:  # the thread count is process-wide: give the caller's back
         return _evaluate(task, scenes, splits, stages, checkpoints, Path(cache), num_candidates, seed, as_stack,
-                         TableSpec().top_z if floor else None, progress)
+                         TableSpec().top_z if floor else None, support, progress)
     finally:
         torch.set_num_threads(previous)
 
@@ -192,12 +199,16 @@ def _evaluate(
     seed: int,
     as_stack: bool,
     floor_z: float | None,
+    support: bool,
     progress: bool,
 ) -> dict[str, Any]:
     """The body of :func:`run`, its arguments checked."""
-    models = load_task_models(task, checkpoints, stages=tuple(stages))
+    models = {stage: m.with_support(support)
+              for stage, m in load_task_models(task, checkpoints, stages=tuple(stages)).items()}
     stack = _StackView(task, num_candidates) if as_stack else None
-    report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "floor_z": floor_z, "splits": {}}
+    floor = "told" if floor_z is not None else "found in the scene cloud" if support else "none"
+    report: dict[str, Any] = {"task": task, "scenes_per_split": scenes, "floor": floor, "floor_z": floor_z,
+                              "splits": {}}
     if task == "mug_on_hanger" and "place" in stages:
         report["mug_releases"] = {"slide_m": [-targets.MUG_HANG_BACK, targets.MUG_HANG_SLIDE],
                                   "swing_deg": float(np.degrees(targets.MUG_HANG_SWING))}
@@ -207,18 +218,20 @@ def _evaluate(
         res = {}
         for stage, model in models.items():
             raw, stacked = _Scores(task, stage), _Scores(task, stage)
-            rounds = []
+            rounds, found = [], 0
             for i, demo in enumerate(demos):
                 s = demo.stage(stage)
                 t0 = time.perf_counter()
                 props = model.propose(s.scene, s.grasp, num_candidates, seed + i, floor_z=floor_z)
                 times.append(time.perf_counter() - t0)
                 rounds.append(int(props.info.get("sampling_rounds", 1)))
+                found += props.info.get("floor") == "found"
                 raw.add(demo, props.X_WG)
                 if stack is not None:  # as the task's full stack proposes by default
                     pool = stack.pool(model, s.scene, s.grasp, seed + i)
                     stacked.add(demo, stack.tried(stage, pool, s.scene.xyz, s.grasp.xyz))
-            res[stage] = {**raw.summary(), "scenes": len(demos), "sampling_rounds_per_scene": rounds}
+            res[stage] = {**raw.summary(), "scenes": len(demos), "sampling_rounds_per_scene": rounds,
+                          "support_found": found / len(demos) if demos else float("nan")}
             if stack is not None:
                 res[stage].update({f"stack_{k}": v for k, v in stacked.summary().items()})
         report["splits"][split] = res
@@ -342,10 +355,12 @@ class _StackView:
 
     def pool(self, model, scene, grasp, seed: int):
         """The pool of candidates the task's full stack asks ``model`` for by default (its
-        refinement; the floor where the supervisor passes it, ``place_propose_floor``)."""
+        refinement; the floor where the supervisor passes it, ``place_propose_floor``; not looking
+        for the table in the scene cloud, as the stack's proposers do not)."""
         refine = self.pick_refinement if model.stage == "pick" else self.place_refinement
         floor = self.floor_z if model.stage == "place" and self.config.place_propose_floor else None
-        return model.with_refinement(refine).propose(scene, grasp, self.pool_size, seed, floor_z=floor)
+        return model.with_refinement(refine).with_support(False).propose(scene, grasp, self.pool_size, seed,
+                                                                         floor_z=floor)
 
     def planner(self):
         if self._planner is None:

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from manip_system.core import types as core_types
-from manip_system.core.floor import check_floor, floor_clear
+from manip_system.core.floor import Floor, check_floor, floor_clear
 from manip_system.core.paths import SHIPPED_CHECKPOINTS
 from manip_system.learning.arrangements import DemoArrangements, refine_releases
 from manip_system.learning.checkpoint import load_checkpoint
@@ -43,6 +43,7 @@ from manip_system.learning.sampler import (
     encode_clouds,
     sample_poses,
 )
+from manip_system.learning.support import support_plane
 from manip_system.learning.templates import DemoTemplates
 from manip_system.learning.train import config_from_dict, load_patches, score_model_from_checkpoint
 
@@ -117,6 +118,9 @@ class PoseModel:
         retries: extra sampling rounds, from fresh particles, while the best refined candidate
             fits worse than :data:`RETRY_FIT` (refined models only); None (the default):
             :data:`PICK_RETRIES` for a pick model with patches, 0 for a place model.
+        find_support: when a call is not told the floor (``floor_z``), find the plane the scene
+            stands on in the scene cloud itself (:func:`~manip_system.learning.support.support_plane`)
+            and use it as the floor (the default); False: without a told floor, none.
     """
 
     def __init__(
@@ -132,6 +136,7 @@ class PoseModel:
         patches: DemoPatches | DemoArrangements | None = None,
         refine: bool | str = True,
         retries: int | None = None,
+        find_support: bool = True,
     ) -> None:
         if stage not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
@@ -154,6 +159,9 @@ class PoseModel:
         if isinstance(retries, bool) or not isinstance(retries, (int, np.integer)) or retries < 0:
             raise ValueError(f"retries must be an integer >= 0 or None, got {retries!r}")
         self.retries = int(retries)
+        if not isinstance(find_support, bool):
+            raise ValueError(f"find_support must be True or False, got {find_support!r}")
+        self.find_support = find_support
         self.info = dict(info or {})
 
     @classmethod
@@ -220,9 +228,15 @@ class PoseModel:
         """The same model with at most ``retries`` extra sampling rounds (see :data:`RETRY_FIT`)."""
         return self._replace(retries=retries)
 
+    def with_support(self, find_support: bool) -> PoseModel:
+        """The same model finding the floor in the scene cloud when not told it (True) or not
+        (False); see the class."""
+        return self._replace(find_support=find_support)
+
     def _replace(self, **kw) -> PoseModel:
         args = dict(stage=self.stage, task=self.task, kernel=self.kernel, sampler=self.sampler, info=self.info,
-                    templates=self.templates, patches=self.patches, refine=self.refine, retries=self.retries)
+                    templates=self.templates, patches=self.patches, refine=self.refine, retries=self.retries,
+                    find_support=self.find_support)
         return PoseModel(self.model, **{**args, **kw})
 
     def propose(
@@ -232,7 +246,7 @@ class PoseModel:
         num_samples: int = 10,
         seed: int = 0,
         *,
-        floor_z: float | None = None,
+        floor_z: Floor | float | None = None,
     ) -> core_types.PoseProposals:
         """Sample, rank and return ``num_samples`` candidate poses of G in W, best first.
 
@@ -241,18 +255,21 @@ class PoseModel:
             grasp: grasp cloud O_e in G (``frame == "G"``), metres, M >= 1.
             num_samples: K, the number of candidates returned (>= 1).
             seed: the same seed gives the same proposals.
-            floor_z: the height in W of the table the scene stands on, if the caller knows it
-                (:mod:`manip_system.core.floor`): candidates whose grasp cloud goes through it
-                are ranked after all others (before and after refinement), and a place model's
-                particles through it are turned over about their contact while sampled (a
-                release mirrored under a raised tray's plate stands on it instead; a grasp
-                through the table has no such mirror). None (the default): the model alone,
-                equivariant and blind to the table, which the scene cloud does not show.
+            floor_z: the height in W of the table the scene stands on (or any plane, a
+                :class:`~manip_system.core.floor.Floor`), if the caller knows it: candidates
+                whose grasp cloud goes through it are ranked after all others (before and after
+                refinement), and a place model's particles through it are turned over about their
+                contact while sampled (a release mirrored under a raised tray's plate stands on it
+                instead; a grasp through the table has no such mirror). None (the default): the
+                plane the scene cloud shows it stands on (:attr:`find_support`), found in the
+                cloud alone, so the proposals still move with the scene; where the cloud shows
+                none, or with ``find_support`` False, the model alone.
 
         Returns:
             :class:`~manip_system.core.types.PoseProposals` with ``X_WG [K, 4, 4]`` (float64,
             metres), ``scores [K]`` non-increasing, ``stage`` and ``info`` (sampler, timings,
-            number of distinct modes found; for a refined model also ``sampling_rounds``: 1, or
+            number of distinct modes found, ``floor``: ``"told"``, ``"found"`` (with
+            ``support_normal`` and ``support_offset``) or ``"none"``; for a refined model also ``sampling_rounds``: 1, or
             more where the best refined candidate fitted worse than :data:`RETRY_FIT` and
             :attr:`retries` allowed more rounds, each sampled from fresh particles and refined;
             the best ``K`` fits of all rounds are returned).
@@ -263,7 +280,13 @@ class PoseModel:
         """
         _check_cloud(scene, "scene", "W")
         _check_cloud(grasp, "grasp", "G")
-        floor_z = check_floor(floor_z)
+        floor = check_floor(floor_z)
+        floor_info: dict = {"floor": "told" if floor is not None else "none"}
+        if floor is None and self.find_support:
+            floor = support_plane(scene.xyz)
+            if floor is not None:
+                floor_info = {"floor": "found", "support_normal": floor.normal.tolist(),
+                              "support_offset": floor.offset}
         if (
             isinstance(num_samples, bool)
             or not isinstance(num_samples, (int, np.integer))
@@ -289,23 +312,23 @@ class PoseModel:
                 self.kernel,
                 round_seed,
                 templates=self.templates,
-                floor_z=floor_z,
+                floor_z=floor,
                 turn_over=self.stage == "place",
                 encoded=encoded,
             )
-            info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations)
-            if floor_z is not None:
-                info["floor_z"] = floor_z
+            info.update(task=self.task, seed=int(seed), sampler_steps=self.sampler.num_evaluations, **floor_info)
+            if isinstance(floor, float):
+                info["floor_z"] = floor
             return core_types.PoseProposals(X_WG=X, scores=scores, stage=self.stage, info=info)
 
         out = sampled(int(seed))
         out.info.update(encode_seconds=encode_seconds, seconds=out.info.get("seconds", 0.0) + encode_seconds)
         if self.patches is None or self.refine == "off":
             return out
-        rounds = [(out, refine_candidates(out, scene.xyz, self.patches, grasp.xyz, floor_z))]
+        rounds = [(out, refine_candidates(out, scene.xyz, self.patches, grasp.xyz, floor))]
         while len(rounds) <= self.retries and min(float(np.min(r.fit)) for _, r in rounds) > RETRY_FIT:
             more = sampled(_round_seed(int(seed), len(rounds)))
-            rounds.append((more, refine_candidates(more, scene.xyz, self.patches, grasp.xyz, floor_z)))
+            rounds.append((more, refine_candidates(more, scene.xyz, self.patches, grasp.xyz, floor)))
         out, refined = _merged(rounds) if len(rounds) > 1 else rounds[0]
         ranked = ranked_proposals(out, refined, alternate=self.refine == "alternate", num=int(num_samples))
         ranked.info["sampling_rounds"] = len(rounds)
@@ -354,7 +377,7 @@ def _merged(rounds: list[tuple[core_types.PoseProposals, RefinedCandidates]]
 
 def refine_candidates(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
                       patches: DemoPatches | DemoArrangements, grasp_xyz_G: np.ndarray | None = None,
-                      floor_z: float | None = None) -> RefinedCandidates:
+                      floor_z: Floor | float | None = None) -> RefinedCandidates:
     """``proposals`` refined on the demonstrations' geometry: grasps on ``patches``
     (:func:`~manip_system.learning.refine.refine_poses`), releases on arrangements
     (:func:`~manip_system.learning.arrangements.refine_releases`, which needs the grasp cloud
@@ -402,7 +425,7 @@ def ranked_proposals(proposals: core_types.PoseProposals, refined: RefinedCandid
 
 def refined_proposals(proposals: core_types.PoseProposals, scene_xyz_W: np.ndarray,
                       patches: DemoPatches | DemoArrangements, *, alternate: bool = False,
-                      grasp_xyz_G: np.ndarray | None = None, floor_z: float | None = None) -> core_types.PoseProposals:
+                      grasp_xyz_G: np.ndarray | None = None, floor_z: Floor | float | None = None) -> core_types.PoseProposals:
     """``proposals`` refined (:func:`refine_candidates`) and ranked by the fit, best first
     (:func:`ranked_proposals`)."""
     return ranked_proposals(proposals, refine_candidates(proposals, scene_xyz_W, patches, grasp_xyz_G, floor_z),

@@ -69,7 +69,7 @@ from typing import Literal, Protocol
 import numpy as np
 import torch
 
-from manip_system.core.floor import floor_clear
+from manip_system.core.floor import Floor, as_floor, floor_clear
 from manip_system.learning import se3
 from manip_system.learning.diffusion import KernelConfig
 from manip_system.learning.pointcloud import PointCloud
@@ -315,15 +315,17 @@ def _about(x_c: Tensor) -> Tensor:
     return T
 
 
-def turned_over(X: Tensor, grasp_xyz: Tensor, floor_z: float, tree: object | None = None,
+def turned_over(X: Tensor, grasp_xyz: Tensor, floor_z: Floor | float, tree: object | None = None,
                 ref_xyz: Tensor | None = None, radius: float = 0.03) -> Tensor:
     """``X [P, 4, 4]`` with every pose whose grasp cloud ``grasp_xyz [M, 3]`` (in G) goes through
-    the floor (:func:`~manip_system.core.floor.floor_clear`) turned by π about a horizontal axis
+    the floor (a height in W or a :class:`~manip_system.core.floor.Floor`,
+    :func:`~manip_system.core.floor.floor_clear`) turned by π about an axis along the floor
     through its contact point: the :func:`contact_centroids` of ``ref_xyz`` against the scene's
-    ``tree`` (without a tree, the grasp cloud's centroid). The axis is horizontal and across z_G,
-    so z_G's vertical part changes sign: a held object hanging under a plate with the gripper
-    through the table stands on it instead, from the same contact."""
-    clear = floor_clear(X.numpy(), grasp_xyz.numpy(), floor_z)
+    ``tree`` (without a tree, the grasp cloud's centroid). The axis lies along the floor and across
+    z_G, so z_G's part along the floor's normal changes sign: a held object hanging under a plate
+    with the gripper through the table stands on it instead, from the same contact."""
+    floor = as_floor(floor_z)
+    clear = floor_clear(X.numpy(), grasp_xyz.numpy(), floor)
     rows = torch.as_tensor(np.flatnonzero(~clear))
     if len(rows) == 0:
         return X
@@ -332,10 +334,13 @@ def turned_over(X: Tensor, grasp_xyz: Tensor, floor_z: float, tree: object | Non
     x_c = (contact_centroids(Xr, tree, ref_xyz, radius) if tree is not None and ref_xyz is not None
            else grasp_xyz.mean(0).expand(len(rows), 3))
     p_c = torch.einsum("pij,pj->pi", Xr[:, :3, :3], x_c) + Xr[:, :3, 3]
-    e_z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
-    u = torch.linalg.cross(Xr[:, :3, 2], e_z.expand_as(p_c), dim=-1)
+    e_n = torch.as_tensor(floor.normal, dtype=torch.float64)
+    u = torch.linalg.cross(Xr[:, :3, 2], e_n.expand_as(p_c), dim=-1)
+    # z_G along the normal: any axis along the floor turns it over; x_G's part along the floor
+    # keeps the turn moving with the pose (x_G is then across the normal)
+    x_along = Xr[:, :3, 0] - (Xr[:, :3, 0] @ e_n)[:, None] * e_n
     n = u.norm(dim=-1, keepdim=True)
-    u = torch.where(n > 1e-6, u / n.clamp(min=1e-12), torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+    u = torch.where(n > 1e-6, u / n.clamp(min=1e-12), x_along / x_along.norm(dim=-1, keepdim=True).clamp(min=1e-12))
     R = 2 * u[:, :, None] * u[:, None, :] - torch.eye(3, dtype=torch.float64)  # rotation by π about u
     T = torch.eye(4, dtype=torch.float64).repeat(len(rows), 1, 1)
     T[:, :3, :3] = R

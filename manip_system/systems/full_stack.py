@@ -602,7 +602,9 @@ def run_learned_episode(
     from manip_system.learning.pose_model import load_task_models
 
     torch.set_num_threads(threads)
-    models = load_task_models(task, checkpoints)
+    # The supervisor knows the table (floor_z) and rules out candidates below it itself, so the
+    # proposers do not look for it in the scene cloud (the stack's figures were measured so).
+    models = {stage: m.with_support(False) for stage, m in load_task_models(task, checkpoints).items()}
     models["pick"] = models["pick"].with_refinement(pick_refinement(task, refine_picks))
     models["place"] = models["place"].with_refinement(place_refinement(task, refine_places))
     t0 = time.perf_counter()

@@ -86,6 +86,8 @@ def test_as_stack_scores_the_release_the_stack_would_try_first(tmp_path: Path, t
     assert report["stack"]["place_refinement"] == "off"
     assert config["place_seat"] is (task == "bottle_on_tray") and config["place_thread_hole"] is (task != "bottle_on_tray")
     assert config["place_propose_floor"] is False and report["floor_z"] is None
+    assert report["floor"] == "found in the scene cloud"
+    assert pick["support_found"] == 1.0 and place["support_found"] == 1.0  # the stored scene shows its table
 
 
 def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys) -> None:
@@ -100,12 +102,13 @@ def test_bench_rejects_bad_stages_and_missing_checkpoints(tmp_path: Path, capsys
         (["--checkpoints", str(tmp_path / "none")], "is not a folder"),
         (["--checkpoints", str(only_pick)], "bottle_on_tray_place.pt; train one with"),
         (["--threads", "0"], "--threads must be >= 1, got 0"),
+        (["--floor", "--no-support"], "--floor and --no-support exclude each other"),
     ):
         assert main(["bench", "propose", "--task", "bottle_on_tray", *argv, "--json"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
     for other in (["--checkpoints", str(only_pick)], ["--stage", "pick"], ["--threads", "1"], ["--as-stack"],
-                  ["--floor"]):
+                  ["--floor"], ["--no-support"]):
         assert main(["bench", "sim", *other]) == 2
         assert "apply to `bench propose` only" in capsys.readouterr().err
 
@@ -125,7 +128,9 @@ def test_bench_cli_stage_and_checkpoints_reach_the_report(tmp_path: Path, monkey
     assert seen == {"task": "bottle_on_tray", "scenes": 3, "progress": False, "splits": ("default",),
                     "stages": ("place",), "checkpoints": str(tmp_path), "threads": 1, "as_stack": True}
     seen.clear()
-    assert main(argv + ["--floor"]) == 0 and seen["floor"] is True
+    assert main(argv + ["--floor"]) == 0 and seen["floor"] is True and "support" not in seen
+    seen.clear()
+    assert main(argv + ["--no-support"]) == 0 and seen["support"] is False and "floor" not in seen
     capsys.readouterr()
     # without --json: a table, one row per split and stage
     report = {"task": "bottle_on_tray", "scenes_per_split": 3, "num_candidates": 10, "propose_seconds": 1.25,

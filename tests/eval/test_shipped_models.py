@@ -77,20 +77,27 @@ def test_proposals_follow_a_moved_scene(models, task: str, stage: str) -> None:
     assert ok, f"{task}/{stage} moved: top-1 is {dp * 100:.2f} cm / {da:.1f} deg off"
 
 
-def test_a_release_told_the_floor_stands_on_a_raised_tray_instead_of_hanging_under_it(models) -> None:
+def test_a_release_stands_on_a_raised_tray_once_the_floor_is_found_or_told(models) -> None:
     """Held-out all-combined bottle scene seed 14004 (demo_0004 of the bench's cache): a tray
     raised 3.9 cm on a pedestal and tilted 9 degrees. Blind to the table (which the scene cloud
-    is cropped above), the place model's top-1 hangs the bottle under the tray's plate, 178
-    degrees from upright, the gripper through the table; told the table top's height, its
-    particles through it are turned over while sampled and its top-1 is a valid release."""
+    is cropped above; ``with_support(False)``), the place model's top-1 hangs the bottle under the
+    tray's plate, 178 degrees from upright, the gripper through the table. By default it finds the
+    table in the scene cloud (where the pedestal and the clutter are cut), and told the table top's
+    height it knows it: either way its particles through it are turned over while sampled and its
+    top-1 is a valid release."""
     demo = load_demo(DATA / "heldout_bottle_on_tray_all_combined.npz")
     s, model = demo.place, models[("bottle_on_tray", "place")]
-    blind = stage_errors("bottle_on_tray", "place", demo, model.propose(s.scene, s.grasp, 10, 4).X_WG[:1])[0]
-    told = model.propose(s.scene, s.grasp, 10, 4, floor_z=0.0)
-    e = stage_errors("bottle_on_tray", "place", demo, told.X_WG[:1])[0]
+    alone = model.with_support(False).propose(s.scene, s.grasp, 10, 4)
+    blind = stage_errors("bottle_on_tray", "place", demo, alone.X_WG[:1])[0]
     assert np.degrees(blind.angle) > 170.0, np.degrees(blind.angle)
-    assert e.ok, f"top-1 told the floor is {e.position * 100:.2f} cm / {np.degrees(e.angle):.1f} deg off"
-    assert told.info["floor_z"] == 0.0
+    assert alone.info["floor"] == "none"
+    found, told = model.propose(s.scene, s.grasp, 10, 4), model.propose(s.scene, s.grasp, 10, 4, floor_z=0.0)
+    for p in (found, told):
+        e = stage_errors("bottle_on_tray", "place", demo, p.X_WG[:1])[0]
+        assert e.ok, f"top-1 ({p.info['floor']}) is {e.position * 100:.2f} cm / {np.degrees(e.angle):.1f} deg off"
+    assert told.info["floor"] == "told" and told.info["floor_z"] == 0.0
+    assert found.info["floor"] == "found" and found.info["support_normal"][2] > np.cos(np.radians(5.0))
+    assert abs(found.info["support_offset"] - 0.003) < 0.01  # the crop's plane, 3 mm above the table
 
 
 @pytest.mark.parametrize("task", ["bottle_on_tray", "mug_on_hanger"])

@@ -388,6 +388,33 @@ def test_turned_over_stands_a_hanging_pose_on_its_contact() -> None:
     assert torch.allclose(pts[near].mean(0), (grasp @ X[1, :3, :3].T + X[1, :3, 3])[near].mean(0), atol=2e-3)
 
 
+def test_turned_over_about_a_tilted_floor_moves_with_it() -> None:
+    """The same two poses, plate and floor moved by a rigid ΔX (the floor now a tilted plane):
+    the turned poses are the level case's, moved by ΔX."""
+    from scipy.spatial import cKDTree
+
+    from manip_system.core.floor import Floor
+
+    grasp = torch.stack([torch.zeros(41), torch.zeros(41), torch.linspace(0.0, 0.2, 41)], 1).double()
+    plate = torch.tensor([[x, y, 0.10] for x in np.linspace(-0.1, 0.1, 21) for y in np.linspace(-0.1, 0.1, 21)],
+                         dtype=torch.float64)
+    X = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+    X[0, :3, 3] = torch.tensor([0.0, 0.0, 0.30])
+    X[0, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+    X[1, :3, 3] = torch.tensor([0.02, -0.01, -0.09])  # hanging under the plate, through the floor
+    level = turned_over(X, grasp, 0.0, cKDTree(plate.numpy()), grasp, 0.01)
+    c, s_ = np.cos(0.7), np.sin(0.7)
+    D = torch.eye(4, dtype=torch.float64)
+    D[:3, :3] = torch.tensor([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]]) @ torch.tensor(
+        [[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    D[:3, 3] = torch.tensor([0.4, -0.3, 0.2])
+    n = D[:3, 2].numpy()
+    floor = Floor(n, float(n @ D[:3, 3].numpy()))  # z = 0, moved
+    moved = turned_over(D @ X, grasp, floor, cKDTree((plate @ D[:3, :3].T + D[:3, 3]).numpy()), grasp, 0.01)
+    assert not torch.equal(level[1], X[1])  # the level case did turn it
+    assert torch.allclose(moved, D @ level, atol=1e-9)
+
+
 def test_sample_poses_with_a_floor_ranks_the_mode_through_it_last(setup) -> None:
     scene, grasp, two = setup
     modes = two.clone()

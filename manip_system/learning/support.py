@@ -1,0 +1,147 @@
+"""The support plane (the table) found in the scene cloud alone.
+
+The perception crops the table away (``PerceptionConfig.crop_min``) but leaves its trace: the
+objects standing on it are cut by one plane, and the cameras, looking down, see their walls reach
+that plane but never a face lying in it. Every face the cameras do not see leaves the same trace
+(a tray's far side, a rim's top too narrow for the voxels), but the table is by far the largest:
+its cut runs round every foot. So the support is the supporting plane of the cloud's convex hull
+whose nearby points are walls across it (not faces along it) spread over the largest area, if no
+plane turned away from it comes close (:data:`MAX_RIVAL`); otherwise there is none.
+
+Measured on the 2000 stored held-out scene clouds (two tasks, five splits, pick and place, 50
+each), the plane was found in 1860 and was the table, turned by under 3 degrees, in all but one
+(a mug pick scene with unseen clutter, 8 degrees off); the other 140 gave None. The estimate
+depends on the cloud's geometry only, so it moves with the scene and a proposer using it stays
+equivariant. Numpy and scipy only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+from manip_system.core.floor import Floor
+
+#: Points within this distance of a hull plane are its band [m]: the cut is exact, but the 5 mm
+#: voxels put the walls' lowest points a few millimetres above it.
+BAND = 0.004
+#: Fewest band points a plane needs to be judged.
+MIN_BAND_POINTS = 15
+#: Neighbours of a band point that give its surface normal (about 1 cm across at 5 mm voxels).
+NORMAL_NEIGHBOURS = 12
+#: |cos| between a band point's normal and the plane's normal below which the point lies on a wall
+#: across the plane.
+WALL_COS = 0.5
+#: A plane is a cut only if at least this fraction of its band lies on walls: the table's bands
+#: measured 0.97-1.00, the tops of objects and of trays' rims 0.1-0.6.
+MIN_WALL_FRACTION = 0.8
+#: The support's cut walls must span at least this area [m²] (a 6 cm square)...
+MIN_AREA = 0.004
+#: ... and every plane turned from it by more than :data:`RIVAL_DEG` must span at most this
+#: fraction of its area (the hull's bottom is many facets within a few millimetres of the cut, all
+#: one plane).
+MAX_RIVAL, RIVAL_DEG = 0.35, 45.0
+#: Least-squares refits of the chosen facet's plane (see :func:`_refitted`).
+REFITS = 4
+#: How far under the found plane a pose's grasp cloud may reach before it counts as through the
+#: floor [m]: wider than a told floor's (:data:`~manip_system.core.floor.FLOOR_MARGIN`), for the
+#: plane's tilt (under 3 degrees across the cloud measured); a release mirrored under a tray's
+#: plate or a grasp from under the table goes 5 cm or more through it.
+SUPPORT_MARGIN = 0.01
+
+
+def support_plane(xyz: np.ndarray) -> Floor | None:
+    """The plane the scene cloud ``xyz [N, 3]`` (any frame) stands on, as a
+    :class:`~manip_system.core.floor.Floor` with margin :data:`SUPPORT_MARGIN`, or None where no
+    plane is clearly it (see the module docstring)."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    scored = scored_planes(xyz)
+    if not scored or scored[0][0] < MIN_AREA:
+        return None
+    area, n, off = scored[0]
+    n = _refitted(xyz, n, off)
+    rival = max((a for a, m, _ in scored[1:] if float(m @ n) < np.cos(np.radians(RIVAL_DEG))), default=0.0)
+    if rival > MAX_RIVAL * area:
+        return None
+    return Floor(n, float(np.min(xyz @ n)), SUPPORT_MARGIN)
+
+
+def scored_planes(xyz: np.ndarray) -> list[tuple[float, np.ndarray, float]]:
+    """``(area [m²], inward unit normal, offset [m])`` of the supporting planes ``normal · x =
+    offset`` of the cloud's convex hull that have at least :data:`MIN_BAND_POINTS` points within
+    :data:`BAND` and at most :data:`MAX_CAP_FRACTION` of them on faces, largest first; the area is
+    that of the band's wall points projected on the plane."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) < 4 * MIN_BAND_POINTS:
+        return []
+    tree = cKDTree(xyz)
+    normals: dict[int, np.ndarray] = {}
+    scored = []
+    for n, off in _hull_planes(xyz):
+        band = np.flatnonzero(xyz @ n - off < BAND)
+        if len(band) < MIN_BAND_POINTS:
+            continue
+        new = np.array([i for i in band.tolist() if i not in normals], dtype=int)
+        if len(new):
+            normals.update(zip(new.tolist(), _normals(xyz, tree, new)))
+        wall = np.abs(np.stack([normals[i] for i in band.tolist()]) @ n) < WALL_COS
+        if np.mean(wall) >= MIN_WALL_FRACTION:
+            scored.append((_area(xyz[band[wall]], n), n, off))
+    scored.sort(key=lambda s: -s[0])
+    return scored
+
+
+def _hull_planes(xyz: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """The convex hull's facet planes as (inward unit normal n, offset): the cloud has n·x >= offset.
+    Facets of one plane (normals within 2.6 degrees, offsets within :data:`BAND`) are one."""
+    try:
+        eq = ConvexHull(xyz).equations  # outward normal a, a·x + e <= 0 inside
+    except (QhullError, ValueError):
+        return []
+    planes: list[tuple[np.ndarray, float]] = []
+    for row in eq:
+        n, off = -row[:3], float(row[3])
+        if not any(float(n @ m) > 0.999 and abs(off - o) < BAND for m, o in planes):
+            planes.append((n, off))
+    return planes
+
+
+def _normals(xyz: np.ndarray, tree: cKDTree, index: np.ndarray) -> np.ndarray:
+    """``[len(index), 3]`` unit surface normals (unsigned) at ``xyz[index]``: the least principal
+    axis of each point's :data:`NORMAL_NEIGHBOURS` nearest points."""
+    k = min(NORMAL_NEIGHBOURS, len(xyz))
+    _, nb = tree.query(xyz[index], k=k)
+    P = xyz[np.asarray(nb).reshape(len(index), k)]
+    P = P - P.mean(axis=1, keepdims=True)
+    return np.linalg.eigh(np.einsum("nki,nkj->nij", P, P))[1][:, :, 0]
+
+
+def _area(xyz: np.ndarray, n: np.ndarray) -> float:
+    """Area [m²] of the convex hull of ``xyz`` projected on the plane of unit normal ``n``."""
+    if len(xyz) < 3:
+        return 0.0
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    try:
+        return float(ConvexHull(np.stack([xyz @ u, xyz @ np.cross(n, u)], axis=1)).volume)
+    except (QhullError, ValueError):
+        return 0.0
+
+
+def _refitted(xyz: np.ndarray, n: np.ndarray, off: float) -> np.ndarray:
+    """The normal of the plane fitted (least squares) to the points within :data:`BAND` of it, the
+    plane moved to the cloud's lowest point each time, from the facet ``n · x = off`` on
+    (:data:`REFITS` times): the facet rests on three points, and which of the cut's many facets
+    comes first depends on the hull's order, the fit's fixed point does not. A fit turning more
+    than 5 degrees from the facet is not taken."""
+    m = n
+    for _ in range(REFITS):
+        near = xyz[xyz @ m - float(np.min(xyz @ m)) < BAND]
+        if len(near) < 3:
+            break
+        fit = np.linalg.svd(near - near.mean(axis=0), full_matrices=False)[2][2]
+        fit = fit if float(fit @ n) > 0 else -fit
+        if float(fit @ n) < np.cos(np.radians(5.0)):
+            break
+        m = fit
+    return m
