@@ -69,41 +69,43 @@ def support_plane(xyz: np.ndarray) -> Floor | None:
 def scored_planes(xyz: np.ndarray) -> list[tuple[float, np.ndarray, float]]:
     """``(area [m²], inward unit normal, offset [m])`` of the supporting planes ``normal · x =
     offset`` of the cloud's convex hull that have at least :data:`MIN_BAND_POINTS` points within
-    :data:`BAND` and at most :data:`MAX_CAP_FRACTION` of them on faces, largest first; the area is
-    that of the band's wall points projected on the plane."""
+    :data:`BAND`, :data:`MIN_WALL_FRACTION` of them on walls, largest first; the area is that of
+    the band's wall points projected on the plane."""
     xyz = np.asarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) < 4 * MIN_BAND_POINTS:
         return []
-    tree = cKDTree(xyz)
-    normals: dict[int, np.ndarray] = {}
+    normals, offsets = _hull_planes(xyz)
+    bands = []
+    for k0 in range(0, len(normals), 256):  # heights of every point above 256 planes at a time
+        near = (xyz @ normals[k0:k0 + 256].T - offsets[k0:k0 + 256]) < BAND
+        bands += [(k0 + j, np.flatnonzero(col)) for j, col in enumerate(near.T) if col.sum() >= MIN_BAND_POINTS]
+    if not bands:
+        return []
+    used = np.unique(np.concatenate([b for _, b in bands]))
+    point_normals = np.zeros_like(xyz)
+    point_normals[used] = _normals(xyz, cKDTree(xyz), used)
     scored = []
-    for n, off in _hull_planes(xyz):
-        band = np.flatnonzero(xyz @ n - off < BAND)
-        if len(band) < MIN_BAND_POINTS:
-            continue
-        new = np.array([i for i in band.tolist() if i not in normals], dtype=int)
-        if len(new):
-            normals.update(zip(new.tolist(), _normals(xyz, tree, new)))
-        wall = np.abs(np.stack([normals[i] for i in band.tolist()]) @ n) < WALL_COS
+    for k, band in bands:
+        wall = np.abs(point_normals[band] @ normals[k]) < WALL_COS
         if np.mean(wall) >= MIN_WALL_FRACTION:
-            scored.append((_area(xyz[band[wall]], n), n, off))
+            scored.append((_area(xyz[band[wall]], normals[k]), normals[k], float(offsets[k])))
     scored.sort(key=lambda s: -s[0])
     return scored
 
 
-def _hull_planes(xyz: np.ndarray) -> list[tuple[np.ndarray, float]]:
-    """The convex hull's facet planes as (inward unit normal n, offset): the cloud has n·x >= offset.
-    Facets of one plane (normals within 2.6 degrees, offsets within :data:`BAND`) are one."""
+def _hull_planes(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The convex hull's facet planes as ``[F, 3]`` inward unit normals n and ``[F]`` offsets: the
+    cloud has n·x >= offset. Facets of one plane (normals within 2.6 degrees, offsets within
+    :data:`BAND`) are one."""
     try:
         eq = ConvexHull(xyz).equations  # outward normal a, a·x + e <= 0 inside
     except (QhullError, ValueError):
-        return []
-    planes: list[tuple[np.ndarray, float]] = []
-    for row in eq:
-        n, off = -row[:3], float(row[3])
-        if not any(float(n @ m) > 0.999 and abs(off - o) < BAND for m, o in planes):
-            planes.append((n, off))
-    return planes
+        return np.zeros((0, 3)), np.zeros(0)
+    keep: list[int] = []
+    for i in range(len(eq)):
+        if not keep or not np.any((eq[keep, :3] @ eq[i, :3] > 0.999) & (np.abs(eq[keep, 3] - eq[i, 3]) < BAND)):
+            keep.append(i)
+    return -eq[keep, :3], eq[keep, 3].copy()
 
 
 def _normals(xyz: np.ndarray, tree: cKDTree, index: np.ndarray) -> np.ndarray:
