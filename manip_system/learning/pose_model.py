@@ -15,7 +15,10 @@ demonstrations' geometry (pick models their scene patches, :mod:`manip_system.le
 place models their arrangements of held object and fixture, :mod:`manip_system.learning.arrangements`)
 then refines the sampled candidates on it and ranks them by the fit (``scores`` = minus the fit's
 residual). A refined pick model whose best grasp still fits badly samples again from fresh
-particles (:data:`RETRY_FIT`, :data:`PICK_RETRIES`).
+particles (:data:`RETRY_FIT`, :data:`PICK_RETRIES`). Told nothing of the table, which the scene
+cloud is cropped above, a model finds the plane the scene stands on in the scene cloud itself
+(:func:`~manip_system.learning.support.support_plane`) and rules out candidates through it, as it
+does a table it is told (``propose(..., floor_z=...)``; :mod:`manip_system.core.floor`).
 """
 
 from __future__ import annotations

@@ -51,8 +51,9 @@ greedily by that score, skipping any within the cluster tolerance of one already
 representative per mode); when fewer than K modes exist, the skipped samples follow with their score
 minus 1 (so scores ≤ 0 mark duplicates of a better one). Samples whose grasp cloud stays farther
 than :attr:`SamplerConfig.max_contact_gap` from the scene cloud (:func:`contact_gaps`; lost samples
-floating off the scene) lose 2 more and rank last. Given the floor's height (the table top, which
-the scene cloud is cropped above: :mod:`manip_system.core.floor`), samples whose grasp cloud goes
+floating off the scene) lose 2 more and rank last. Given the floor (the table top, which the scene
+cloud is cropped above: its height in W or any plane, :mod:`manip_system.core.floor`; the pose
+model passes the plane it finds in the scene cloud, :mod:`manip_system.learning.support`), samples whose grasp cloud goes
 through it lose 2 as well, and during sampling such particles are turned over about their contact
 point (:func:`turned_over`, at t <= :attr:`SamplerConfig.floor_turn_t`): on the raised, tilted
 trays of 10 held-out all-combined scenes, 10-31 of the bottle place model's 32 particles hung under
@@ -362,7 +363,7 @@ def langevin(
     scene_xyz: Tensor | None = None,
     grasp_xyz: Tensor | None = None,
     trajectory: list[Tensor] | None = None,
-    floor_z: float | None = None,
+    floor_z: Floor | float | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Run the annealed Langevin schedule from poses ``X [P, 4, 4]`` (float64, CPU).
 
@@ -385,7 +386,7 @@ def langevin(
             contact reference points. Without them, or with ``reference="origin"``, x_c = 0.
         trajectory: if given, the poses ``[P, 4, 4]`` before the first and after every step are
             appended to it (for inspecting the denoising paths).
-        floor_z: the floor's height in W, or None: with it (and ``grasp_xyz``), particles through
+        floor_z: the floor (a height in W or a plane), or None: with it (and ``grasp_xyz``), particles through
             the floor are turned over before the steps at t <= :attr:`SamplerConfig.floor_turn_t`.
 
     Returns:
@@ -584,11 +585,11 @@ def rank_samples(
     config: SamplerConfig,
     kernel: KernelConfig,
     templates: DemoTemplates | None = None,
-    floor_z: float | None = None,
+    floor_z: Floor | float | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
     """:func:`rank` the final samples of :func:`langevin` (``X``, last score ``s_omega, s_v``) with
     their contact gaps, score residuals and, given ``templates``, template energies; given
-    ``floor_z`` (the table top's height in W), samples whose grasp cloud goes through it rank last.
+    ``floor_z`` (the table top: a height in W or a plane), samples whose grasp cloud goes through it rank last.
 
     With templates that recorded their demonstrations' approach, ``info["approach_hint_W"]`` holds
     each returned candidate's approach direction carried over from its best-matching template
@@ -630,7 +631,7 @@ def sample_poses(
     *,
     trajectory: list[Tensor] | None = None,
     templates: DemoTemplates | None = None,
-    floor_z: float | None = None,
+    floor_z: Floor | float | None = None,
     turn_over: bool = True,
     encoded: tuple[object, object] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -646,7 +647,8 @@ def sample_poses(
             (:func:`langevin`); ``info["index"]`` says which particles were returned.
         templates: demonstration templates of the model; the ranking then adds the template-energy
             bonus (the model must have ``scene_descriptors``).
-        floor_z: the floor's height in W (:mod:`manip_system.core.floor`), or None (unknown):
+        floor_z: the floor, its height in W or a :class:`~manip_system.core.floor.Floor` plane
+            (:mod:`manip_system.core.floor`), or None (unknown):
             particles whose grasp cloud goes through it are turned over while they are sampled
             (:func:`turned_over`, with ``turn_over``), and those still through it at the end rank
             after all others.
