@@ -2,17 +2,22 @@
 
 The perception crops the table away (``PerceptionConfig.crop_min``) but leaves its trace: the
 objects standing on it are cut by one plane, and the cameras, looking down, see their walls reach
-that plane but never a face lying in it. Every face the cameras do not see leaves the same trace
-(a tray's far side, a rim's top too narrow for the voxels), but the table is by far the largest:
-its cut runs round every foot. So the support is the supporting plane of the cloud's convex hull
-whose nearby points are walls across it (not faces along it) spread over the largest area, if no
-plane turned away from it comes close (:data:`MAX_RIVAL`); otherwise there is none.
+that plane but never a face lying in it. Every face the cameras do not see leaves a like trace (a
+tray's far side), but the table's runs round every foot, over the largest area; the tops of
+objects and of trays' rims are seen faces, or mix faces and walls. So the support is the
+supporting plane of the cloud's convex hull whose nearby points are nearly all walls across it,
+spread over the largest area, if no such plane turned more than :data:`RIVAL_DEG` from it comes
+close (:data:`MAX_RIVAL`); otherwise there is none. The plane is then refitted to its points and
+laid under the lowest one, so that every scene point lies above it.
 
-Measured on the 2000 stored held-out scene clouds (two tasks, five splits, pick and place, 50
-each), the plane was found in 1860 and was the table, turned by under 3 degrees, in all but one
-(a mug pick scene with unseen clutter, 8 degrees off); the other 140 gave None. The estimate
-depends on the cloud's geometry only, so it moves with the scene and a proposer using it stays
-equivariant. Numpy and scipy only.
+Measured on the 1000 stored held-out scene clouds (two tasks, pick and place, five splits, 50
+each), a plane was found in 962: turned from the table by a median 0.38 degrees (90th percentile
+3.7, at most 20.4), its height off the crop's plane by a median 1.3 mm over each cloud (90th
+percentile 1.6 cm, at most 9.4 cm); none faced sideways or down. Of the 38 without one, 37 are
+bottle scenes whose tray stands on the table, alone (23) or beside one or two objects, and one a
+mug scene. The estimate depends on the cloud's
+geometry only, so it moves with the scene and a proposer using it stays equivariant. Numpy and
+scipy only.
 """
 
 from __future__ import annotations
@@ -44,9 +49,8 @@ MAX_RIVAL, RIVAL_DEG = 0.35, 45.0
 #: Least-squares refits of the chosen facet's plane (see :func:`_refitted`).
 REFITS = 4
 #: How far under the found plane a pose's grasp cloud may reach before it counts as through the
-#: floor [m]: wider than a told floor's (:data:`~manip_system.core.floor.FLOOR_MARGIN`), for the
-#: plane's tilt (under 3 degrees across the cloud measured); a release mirrored under a tray's
-#: plate or a grasp from under the table goes 5 cm or more through it.
+#: floor [m], as under a told one (:data:`~manip_system.core.floor.FLOOR_MARGIN`): the plane lies
+#: under every scene point, so a pose resting on the scene stays above it however it tilts.
 SUPPORT_MARGIN = 0.01
 
 
