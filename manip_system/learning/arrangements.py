@@ -302,6 +302,13 @@ class DemoArrangements:
         return out
 
     @cached_property
+    def stands(self) -> bool:
+        """Whether most demonstrations' held objects meet their fixture end-on (:attr:`far_ends`):
+        the object stands on it, as a bottle on the tray, and a release mirrored under the fixture
+        is that release turned over (a mug hangs on the peg: no such mirror)."""
+        return 2 * sum(u is not None for u in self.far_ends) > len(self.far_ends)
+
+    @cached_property
     def axes(self) -> list[np.ndarray | None]:
         """Per demonstration, its held object's axis in G_d (:func:`cylinder_axis`, pointing the
         way of :attr:`far_ends`) where it meets the fixture end-on and is round, else None."""
