@@ -115,3 +115,13 @@ def test_shipped_checkpoints_hold_one_template_per_demonstration(task: str) -> N
             assert np.all(a_G[:, 2] > np.cos(np.radians(10.0))), a_G  # G's z points down at an upright release
         else:
             assert np.ptp(a_G, axis=0).max() > 0.5, a_G  # varies with the demonstrated grasp
+
+
+def test_only_the_standing_release_is_turned_over_at_the_floor() -> None:
+    """The bottle's ten demonstrations stand it on the tray (end-on), the mug's hang it on the peg:
+    only the bottle place model turns particles through the floor over; picks never do."""
+    for task, stands in (("bottle_on_tray", True), ("mug_on_hanger", False)):
+        place = PoseModel.load(checkpoint_path(task, "place"))
+        assert sum(u is not None for u in place.patches.far_ends) == (10 if stands else 0), task
+        assert place.patches.stands is stands and place.turns_over is stands, task
+        assert PoseModel.load(checkpoint_path(task, "pick")).turns_over is False, task
