@@ -317,6 +317,12 @@ class PoseModel:
         t0 = time.perf_counter()
         encoded = encode_clouds(self.model, scene_t, grasp_t)  # one encoding for every round
         encode_seconds = time.perf_counter() - t0
+        # Where every candidate returned is refined and judged by its fit (through the floor: 1 m²
+        # worse), the sampler keeps its particles through the floor: the refinement may carry one
+        # onto the demonstrated geometry. It is told the floor where it turns them over, or where
+        # its own candidates are returned.
+        refined_all = self.patches is not None and self.refine == "ranked"
+        sampler_floor = floor if self.turns_over or not refined_all else None
 
         def sampled(round_seed: int) -> core_types.PoseProposals:
             X, scores, info = sample_poses(
@@ -328,7 +334,7 @@ class PoseModel:
                 self.kernel,
                 round_seed,
                 templates=self.templates,
-                floor_z=floor,
+                floor_z=sampler_floor,
                 turn_over=self.turns_over,
                 encoded=encoded,
             )
