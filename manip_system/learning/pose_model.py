@@ -224,9 +224,10 @@ class PoseModel:
         for a place model whose demonstrated objects stand on their fixture
         (:attr:`~manip_system.learning.arrangements.DemoArrangements.stands`, or without
         arrangements), where a release mirrored under the fixture has the gripper through the
-        table. Otherwise such particles only rank last. On the 50 all-combined held-out scenes, with
-        the floor found in the scene cloud, the bottle's releases were right first in 0.94 turned
-        over and 0.86 ranked only; the mug's (hung on a peg) in 0.88 turned and 0.90 ranked only."""
+        table. Otherwise the floor only judges the candidates (:meth:`propose`). On the 50
+        all-combined held-out scenes, with the floor found in the scene cloud, the bottle's releases
+        were right first in 0.94 turned over and 0.86 only ranked last while sampled; the mug's (hung
+        on a peg) in 0.88 turned, 0.90 ranked last while sampled, 0.92 judged once refined."""
         if self.stage != "place":
             return False
         return not isinstance(self.patches, DemoArrangements) or self.patches.stands
