@@ -208,7 +208,9 @@ def test_training_stores_patches_and_propose_refines(tmp_path: Path, demos) -> N
     assert ckpt.patches_fingerprint == dataset_fingerprint(demos) == ckpt.fingerprint
     pm = PoseModel.load(path)
     assert pm.info["patches"] == 2 and len(pm.patches) == 2 and pm.retries == PICK_RETRIES
-    pm = pm.with_retries(0)  # one sampling round (see the next test for more)
+    # one sampling round (see the next test for more), no floor: refined and plain proposals then
+    # come from the same samples (with a floor, only the plain sampler is told it)
+    pm = pm.with_retries(0).with_support(False)
     s = demos[0].pick
     refined = pm.propose(s.scene, s.grasp, num_samples=5, seed=0)
     plain = pm.with_refinement(False).propose(s.scene, s.grasp, num_samples=5, seed=0)
@@ -225,6 +227,12 @@ def test_training_stores_patches_and_propose_refines(tmp_path: Path, demos) -> N
         j = plain.info["index"].index(i)
         shift = np.linalg.norm(refined.X_WG[k, :3, 3] - plain.X_WG[j, :3, 3])
         assert shift == pytest.approx(moved[k], abs=0.03)  # G's origin moves by at most the shift + turn lever
+    # with the floor found in the scene cloud: a model refining every candidate judges the refined
+    # ones and leaves its sampler untold; the plain one's sampler ranks through the floor last
+    found = pm.with_support(True).propose(s.scene, s.grasp, num_samples=5, seed=0)
+    found_plain = pm.with_support(True).with_refinement(False).propose(s.scene, s.grasp, num_samples=5, seed=0)
+    assert found.info["floor"] == found_plain.info["floor"] == "found"
+    assert "through_floor" not in found.info and found_plain.info["through_floor"] >= 0
     # alternately: the best fit, the sampler's best, the second-best fit, ...; scores by rank
     alt = pm.with_refinement("alternate").propose(s.scene, s.grasp, num_samples=5, seed=0)
     assert alt.info["refined"] == [True, False, True, False, True]
