@@ -274,10 +274,12 @@ class PoseModel:
             seed: the same seed gives the same proposals.
             floor_z: the height in W of the table the scene stands on (or any plane, a
                 :class:`~manip_system.core.floor.Floor`), if the caller knows it: candidates
-                whose grasp cloud goes through it are ranked after all others (before and after
-                refinement), and a place model's particles through it are turned over about their
-                contact while sampled (a release mirrored under a raised tray's plate stands on it
-                instead; a grasp through the table has no such mirror). None (the default): the
+                whose grasp cloud goes through it are ranked after all others (the refined ones by
+                their fit where every candidate is refined, else the sampled ones too), and the
+                particles of a place model whose objects stand on their fixture are turned over
+                about their contact while sampled (:attr:`turns_over`: a release mirrored under a
+                raised tray's plate stands on it instead; a grasp through the table, or a hanging
+                release, has no such mirror). None (the default): the
                 plane the scene cloud shows it stands on (:attr:`find_support`), found in the
                 cloud alone, so the proposals still move with the scene; where the cloud shows
                 none, or with ``find_support`` False, the model alone.
@@ -298,12 +300,6 @@ class PoseModel:
         _check_cloud(scene, "scene", "W")
         _check_cloud(grasp, "grasp", "G")
         floor = check_floor(floor_z)
-        floor_info: dict = {"floor": "told" if floor is not None else "none"}
-        if floor is None and self.find_support:
-            floor = support_plane(scene.xyz)
-            if floor is not None:
-                floor_info = {"floor": "found", "support_normal": floor.normal.tolist(),
-                              "support_offset": floor.offset}
         if (
             isinstance(num_samples, bool)
             or not isinstance(num_samples, (int, np.integer))
@@ -312,6 +308,12 @@ class PoseModel:
             raise ValueError(f"num_samples must be an integer >= 1, got {num_samples!r}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        floor_info: dict = {"floor": "told" if floor is not None else "none"}
+        if floor is None and self.find_support:
+            floor = support_plane(scene.xyz)
+            if floor is not None:
+                floor_info = {"floor": "found", "support_normal": floor.normal.tolist(),
+                              "support_offset": floor.offset}
         dtype, device = self.model.dtype, self.model.device
         scene_t = PointCloud.from_numpy(scene, dtype=dtype, device=device)
         grasp_t = PointCloud.from_numpy(grasp, dtype=dtype, device=device)

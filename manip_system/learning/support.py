@@ -15,9 +15,8 @@ each), a plane was found in 962: turned from the table by a median 0.38 degrees 
 3.7, at most 20.4), its height off the crop's plane by a median 1.3 mm over each cloud (90th
 percentile 1.6 cm, at most 9.4 cm); none faced sideways or down. Of the 38 without one, 37 are
 bottle scenes whose tray stands on the table, alone (23) or beside one or two objects, and one a
-mug scene. The estimate depends on the cloud's
-geometry only, so it moves with the scene and a proposer using it stays equivariant. Numpy and
-scipy only.
+mug scene. The estimate depends on the cloud's geometry only, so it moves with the scene and a
+proposer using it stays equivariant. Numpy and scipy only.
 """
 
 from __future__ import annotations
